@@ -1,0 +1,61 @@
+"""The ``auv-servo`` console script: one parser, subcommands registered by each package.
+
+Each package owns a ``cli`` module with ``register(subparsers)``; handlers return an exit code
+(0 success, 1 a check failed, 2 bad input). Heavy imports happen inside the handlers, so
+``auv-servo --help`` stays fast. The script lives in ``bridge`` because bridge is the only
+package allowed to import the other two.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+__all__ = ["main"]
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+def _registrars() -> list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]]:
+    import controller.cli
+    import replay.cli
+
+    regs = [controller.cli.register, replay.cli.register]
+    try:
+        import bridge.commands
+    except ImportError:  # pragma: no cover - bridge commands are optional during development
+        return regs
+    regs.append(bridge.commands.register)
+    return regs
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full parser with every subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="auv-servo",
+        description=(
+            "Self-triggered visual-servoing N-MPC for underwater vehicles. "
+            "Exit codes: 0 success, 1 a check failed, 2 bad input."
+        ),
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for register in _registrars():
+        register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the chosen subcommand; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler: Handler = args.func
+    try:
+        return handler(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,449 @@
+"""Scenario and service configuration: TOML in, frozen dataclasses out, validated in one place.
+
+One schema serves ``sim``, ``replay`` and ``serve`` (see DESIGN.md). Unknown keys and
+out-of-range values raise :class:`~controller.errors.ConfigError` naming ``section.key`` and the
+file. Angles are degrees only in keys ending in ``_deg``; everything else is SI.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, get_args, get_origin
+
+from controller.errors import ConfigError
+
+__all__ = [
+    "CameraConfig",
+    "Config",
+    "CostConfig",
+    "DisturbanceConfig",
+    "LimitsConfig",
+    "MavlinkConfig",
+    "ModelConfig",
+    "PoseConfig",
+    "ScenarioConfig",
+    "ServiceConfig",
+    "TargetConfig",
+    "TriggerConfig",
+    "VisionConfig",
+    "ZenohConfig",
+    "config_digest",
+    "load_config",
+    "parse_config",
+    "scenario_dir",
+]
+
+TRIGGER_RULES = ("classic", "periodic", "paper", "self")
+
+
+def scenario_dir() -> Path:
+    """The folder of the embedded scenarios (``data/scenarios`` of the repository)."""
+    return Path(__file__).resolve().parent.parent / "data" / "scenarios"
+
+
+def _err(section: str, key: str, msg: str) -> ConfigError:
+    return ConfigError(f"[{section}] {key}: {msg}")
+
+
+def _positive(section: str, key: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0):
+        raise _err(section, key, f"must be a positive number, got {value!r}")
+
+
+def _non_negative(section: str, key: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise _err(section, key, f"must be a non-negative number, got {value!r}")
+
+
+def _length(section: str, key: str, value: tuple[float, ...], n: int) -> None:
+    if len(value) != n:
+        raise _err(section, key, f"must have {n} numbers, got {len(value)}")
+    if not all(math.isfinite(v) for v in value):
+        raise _err(section, key, f"must be finite numbers, got {list(value)!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ScenarioConfig:
+    """Run length and seed."""
+
+    name: str = "unnamed"
+    steps: int = 253
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise _err("scenario", "steps", f"must be at least 1, got {self.steps}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ModelConfig:
+    """Sampling period, prediction horizon and constraint tightening.
+
+    ``tightening_cap`` bounds the tightening radius (m); ``inf`` keeps the radius of Lemma 2
+    for every step, which makes long horizons infeasible (PAPER-NOTES).
+    """
+
+    dt: float = 0.15
+    horizon: int = 6
+    tightening_cap: float = math.inf
+
+    def __post_init__(self) -> None:
+        _positive("model", "dt", self.dt)
+        if not 2 <= self.horizon <= 200:
+            raise _err("model", "horizon", f"must be in [2, 200], got {self.horizon}")
+        if not self.tightening_cap >= 0:
+            raise _err("model", "tightening_cap", f"must be >= 0, got {self.tightening_cap}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class LimitsConfig:
+    """Input bounds (eq. 9) and the visibility range ``R_max`` (eq. 8e)."""
+
+    u_max: float = 0.2
+    w_max: float = 0.3
+    r_max: float = 0.3
+    range_max: float = 1.5
+
+    def __post_init__(self) -> None:
+        for key in ("u_max", "w_max", "r_max", "range_max"):
+            _positive("limits", key, getattr(self, key))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CostConfig:
+    """Diagonal weights of the stage cost ``x'Qx + V'RV`` and terminal cost ``x'Px``."""
+
+    q: tuple[float, ...] = (0.5, 4.5, 4.5, 0.1)
+    r: tuple[float, ...] = (0.17, 0.1, 1.0)
+    p: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+
+    def __post_init__(self) -> None:
+        for key, n in (("q", 4), ("r", 3), ("p", 4)):
+            value = getattr(self, key)
+            _length("cost", key, value, n)
+            if min(value) <= 0:
+                raise _err("cost", key, f"weights must be positive, got {list(value)!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraConfig:
+    """Pinhole camera: from field of view and size, or from an OpenCV calibration file."""
+
+    width: int = 640
+    height: int = 480
+    hfov_deg: float = 60.0
+    vfov_deg: float = 46.8
+    calibration: str = ""
+    rate_hz: float = 15.0
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 16:
+            raise _err("camera", "width", f"image {self.width}x{self.height} is too small")
+        for key in ("hfov_deg", "vfov_deg"):
+            value = getattr(self, key)
+            if not 1.0 <= value <= 170.0:
+                raise _err("camera", key, f"must be in [1, 170] degrees, got {value}")
+        _positive("camera", "rate_hz", self.rate_hz)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TargetConfig:
+    """The visual target: half size (m), marker dictionary and id."""
+
+    half_width: float = 0.1
+    half_height: float = 0.1
+    dictionary: str = "DICT_6X6_250"
+    marker_id: int = 23
+
+    def __post_init__(self) -> None:
+        _positive("target", "half_width", self.half_width)
+        _positive("target", "half_height", self.half_height)
+        if not self.dictionary.startswith("DICT_"):
+            raise _err("target", "dictionary", f"unknown dictionary {self.dictionary!r}")
+        if self.marker_id < 0:
+            raise _err("target", "marker_id", f"must be >= 0, got {self.marker_id}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PoseConfig:
+    """A pose ``[chi, y, z, psi]`` in the target frame (m, m, m, rad)."""
+
+    pose: tuple[float, ...] = (-1.2, 0.45, 0.1, -0.401)
+
+    def __post_init__(self) -> None:
+        _length("pose", "pose", self.pose, 4)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DisturbanceConfig:
+    """Bounded sway (eq. 2) and a current with azimuth and elevation (eq. 5).
+
+    ``current_azimuth_deg`` is the direction in the chi-y plane (0 = +chi, 90 = +y);
+    ``current_elevation_deg`` tilts it out of that plane, positive upwards (towards -z).
+    ``current_variation`` (0..1) lets the speed wander slowly, seeded, never above
+    ``current_speed``.
+    """
+
+    sway_max: float = 0.02
+    current_speed: float = 0.03
+    current_azimuth_deg: float = 180.0
+    current_elevation_deg: float = 10.0
+    current_variation: float = 0.0
+
+    def __post_init__(self) -> None:
+        _non_negative("disturbance", "sway_max", self.sway_max)
+        _non_negative("disturbance", "current_speed", self.current_speed)
+        if not 0.0 <= self.current_variation <= 1.0:
+            raise _err(
+                "disturbance", "current_variation", f"must be in [0, 1], got {self.current_variation}"
+            )
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TriggerConfig:
+    """Trigger rule and its parameters.
+
+    ``w_bar`` is the disturbance bound per sample (m); when the file leaves it out it is
+    derived as ``(sway_max + current_speed) * dt``. ``epsilon0`` is the radius of the paper's
+    set E (Assumption 1), used only by the ``paper`` rule's constant ``L_E``; when left out it is
+    the norm of the start error.
+    """
+
+    rule: str = "self"
+    sigma: float = 0.5
+    period: int = 2
+    w_bar: float = 0.0075
+    epsilon0: float = 1.0
+    d_max: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rule not in TRIGGER_RULES:
+            raise _err("trigger", "rule", f"must be one of {TRIGGER_RULES}, got {self.rule!r}")
+        if not 0.0 < self.sigma < 1.0:
+            raise _err("trigger", "sigma", f"must be in (0, 1), got {self.sigma}")
+        if self.period < 1:
+            raise _err("trigger", "period", f"must be at least 1, got {self.period}")
+        _non_negative("trigger", "w_bar", self.w_bar)
+        _positive("trigger", "epsilon0", self.epsilon0)
+        if self.d_max < 0:
+            raise _err("trigger", "d_max", f"must be >= 0 (0: horizon - 1), got {self.d_max}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VisionConfig:
+    """Vision pipeline settings (synthetic camera and detector)."""
+
+    effects: bool = True
+    refine_subpixel: bool = True
+    max_jump_m: float = 0.3
+    max_reprojection_px: float = 3.0
+
+    def __post_init__(self) -> None:
+        _positive("vision", "max_jump_m", self.max_jump_m)
+        _positive("vision", "max_reprojection_px", self.max_reprojection_px)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ServiceConfig:
+    """The live service on the vehicle."""
+
+    vehicle: str = "rov1"
+    state_dir: str = "/var/lib/auv-servo"
+    camera_timeout_ms: float = 500.0
+    recorder_max_bytes: int = 64 * 1024 * 1024
+
+    def __post_init__(self) -> None:
+        if not self.vehicle or not all(c.isalnum() or c in "-_" for c in self.vehicle):
+            raise _err("service", "vehicle", f"must be a non-empty [A-Za-z0-9_-] name, got {self.vehicle!r}")
+        _positive("service", "camera_timeout_ms", self.camera_timeout_ms)
+        if self.recorder_max_bytes < 1024:
+            raise _err("service", "recorder_max_bytes", f"must be >= 1024, got {self.recorder_max_bytes}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ZenohConfig:
+    """Zenoh session settings."""
+
+    mode: str = "peer"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    scouting: bool = False
+    config: str = ""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client"):
+            raise _err("zenoh", "mode", f"must be 'peer' or 'client', got {self.mode!r}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class MavlinkConfig:
+    """Vehicle link settings (pymavlink connection string)."""
+
+    url: str = "udpin:0.0.0.0:14550"
+    command: str = "guided"
+    rate_hz: float = 10.0
+    system_id: int = 255
+    signing_key: str = ""
+
+    def __post_init__(self) -> None:
+        if self.command not in ("guided", "manual"):
+            raise _err("mavlink", "command", f"must be 'guided' or 'manual', got {self.command!r}")
+        if self.rate_hz < 5.0:
+            raise _err("mavlink", "rate_hz", f"must be >= 5 Hz (ArduSub times out), got {self.rate_hz}")
+        if not 1 <= self.system_id <= 255:
+            raise _err("mavlink", "system_id", f"must be in [1, 255], got {self.system_id}")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Config:
+    """A whole scenario / service configuration. ``source`` is the file it came from."""
+
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    start: PoseConfig = field(default_factory=PoseConfig)
+    goal: PoseConfig = field(default_factory=lambda: PoseConfig(pose=(-0.6, 0.0, 0.0, 0.0)))
+    disturbance: DisturbanceConfig = field(default_factory=DisturbanceConfig)
+    trigger: TriggerConfig = field(default_factory=TriggerConfig)
+    vision: VisionConfig = field(default_factory=VisionConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    mavlink: MavlinkConfig = field(default_factory=MavlinkConfig)
+    source: str = ""
+
+    def with_rule(self, rule: str) -> Config:
+        """The same configuration under another trigger rule."""
+        return replace(self, trigger=replace(self.trigger, rule=rule))
+
+    def resolve(self, relative: str) -> Path:
+        """A path from the file, taken relative to the file's folder."""
+        path = Path(relative).expanduser()
+        if path.is_absolute() or not self.source:
+            return path
+        return Path(self.source).resolve().parent / path
+
+
+_SECTIONS: dict[str, type[Any]] = {
+    "scenario": ScenarioConfig,
+    "model": ModelConfig,
+    "limits": LimitsConfig,
+    "cost": CostConfig,
+    "camera": CameraConfig,
+    "target": TargetConfig,
+    "start": PoseConfig,
+    "goal": PoseConfig,
+    "disturbance": DisturbanceConfig,
+    "trigger": TriggerConfig,
+    "vision": VisionConfig,
+    "service": ServiceConfig,
+    "zenoh": ZenohConfig,
+    "mavlink": MavlinkConfig,
+}
+
+
+def _coerce(section: str, key: str, hint: Any, value: Any) -> Any:
+    """Check one TOML value against a field's type hint; ints pass for floats."""
+    origin = get_origin(hint)
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise _err(section, key, f"must be a list, got {type(value).__name__}")
+        inner = get_args(hint)[0]
+        return tuple(_coerce(section, key, inner, v) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        raise _err(section, key, "internal: unions are not part of the schema")
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise _err(section, key, f"must be true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _err(section, key, f"must be an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise _err(section, key, f"must be a number, got {value!r}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise _err(section, key, f"must be a string, got {value!r}")
+        return value
+    raise _err(section, key, f"internal: unsupported type {hint!r}")
+
+
+def _build_section(name: str, table: Any) -> Any:
+    cls = _SECTIONS[name]
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{name}] must be a table, got {type(table).__name__}")
+    hints = typing.get_type_hints(cls)
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(table) - known)
+    if unknown:
+        raise _err(name, unknown[0], f"unknown key (known: {', '.join(sorted(known))})")
+    kwargs = {key: _coerce(name, key, hints[key], value) for key, value in table.items()}
+    return cls(**kwargs)
+
+
+def parse_config(data: dict[str, Any], *, source: str = "") -> Config:
+    """Build a :class:`Config` from parsed TOML, filling the derived defaults.
+
+    Raises:
+        ConfigError: on an unknown section or key, a wrong type or an out-of-range value.
+    """
+    unknown = sorted(set(data) - set(_SECTIONS))
+    if unknown:
+        raise ConfigError(f"unknown section [{unknown[0]}] (known: {', '.join(_SECTIONS)})")
+    sections = {name: _build_section(name, table) for name, table in data.items()}
+    cfg = Config(**sections, source=source)
+    trigger_table = data.get("trigger", {})
+    trig = cfg.trigger
+    if "w_bar" not in trigger_table:
+        dist = cfg.disturbance
+        trig = replace(trig, w_bar=(dist.sway_max + dist.current_speed) * cfg.model.dt)
+    if "epsilon0" not in trigger_table:
+        err = [s - g for s, g in zip(cfg.start.pose, cfg.goal.pose, strict=True)]
+        trig = replace(trig, epsilon0=max(math.hypot(*err), 1e-3))
+    return replace(cfg, trigger=trig)
+
+
+def load_config(name_or_path: str | Path) -> Config:
+    """Load a scenario by file path, or by name from the embedded ``data/scenarios``.
+
+    Raises:
+        ConfigError: naming the file when it is missing, not TOML, or invalid.
+    """
+    path = Path(name_or_path)
+    if not path.exists() and path.suffix == "" and path.parent == Path("."):
+        path = scenario_dir() / f"{name_or_path}.toml"
+    if not path.is_file():
+        names = sorted(p.stem for p in scenario_dir().glob("*.toml"))
+        raise ConfigError(f"{name_or_path}: no such scenario file or name (names: {', '.join(names)})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"{path}: cannot read: {err}") from err
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{path}: not valid TOML: {err}") from err
+    try:
+        return parse_config(data, source=str(path))
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
+
+
+def config_digest(cfg: Config) -> str:
+    """A stable SHA-256 of the configuration's values (not of its source path)."""
+    from dataclasses import asdict
+
+    values = asdict(cfg)
+    values.pop("source", None)
+    blob = json.dumps(values, sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()
