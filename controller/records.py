@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 __all__ = [
+    "DECISION_FIELDS_COMPARED",
     "Command",
     "Decision",
     "Frame",
@@ -19,6 +20,8 @@ __all__ = [
     "Measurement",
     "State",
     "ZERO_COMMAND",
+    "decision_from_dict",
+    "decision_to_dict",
 ]
 
 
@@ -119,3 +122,54 @@ class Decision:
     reason: str | None = None
     cost: float | None = None
     timing_ms: Mapping[str, float] = field(default_factory=dict)
+
+
+def decision_to_dict(decision: Decision) -> dict[str, Any]:
+    """A JSON-ready dict of a decision; :func:`decision_from_dict` inverts it exactly.
+
+    Floats are kept as Python floats: ``json`` writes their shortest repr, which reads back to
+    the same double, so a digest over this form is bit-exact.
+    """
+    return {
+        "k": decision.k,
+        "stamp_ns": decision.stamp_ns,
+        "triggered": decision.triggered,
+        "x": None if decision.x is None else [float(v) for v in decision.x],
+        "command": [float(v) for v in decision.command],
+        "plan": [[float(v) for v in c] for c in decision.plan],
+        "d": decision.d,
+        "rule": decision.rule,
+        "inequality": {key: [float(v) for v in vals] for key, vals in decision.inequality.items()},
+        "solver": decision.solver,
+        "reason": decision.reason,
+        "cost": decision.cost,
+        "timing_ms": dict(decision.timing_ms),
+    }
+
+
+def decision_from_dict(data: Mapping[str, Any]) -> Decision:
+    """The inverse of :func:`decision_to_dict`.
+
+    Raises:
+        KeyError, TypeError, ValueError: when ``data`` is not a decision.
+    """
+    x = data["x"]
+    return Decision(
+        k=int(data["k"]),
+        stamp_ns=int(data["stamp_ns"]),
+        triggered=bool(data["triggered"]),
+        x=None if x is None else State(*(float(v) for v in x)),
+        command=Command(*(float(v) for v in data["command"])),
+        plan=tuple(Command(*(float(v) for v in c)) for c in data.get("plan", ())),
+        d=None if data.get("d") is None else int(data["d"]),
+        rule=str(data.get("rule", "")),
+        inequality={k: tuple(float(v) for v in vals) for k, vals in data.get("inequality", {}).items()},
+        solver=data.get("solver"),
+        reason=data.get("reason"),
+        cost=None if data.get("cost") is None else float(data["cost"]),
+        timing_ms={k: float(v) for k, v in data.get("timing_ms", {}).items()},
+    )
+
+
+DECISION_FIELDS_COMPARED = ("k", "stamp_ns", "triggered", "x", "command", "plan", "d", "rule", "reason")
+"""Fields that define a decision for regression (timings and solver timings are excluded)."""
