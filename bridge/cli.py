@@ -21,13 +21,11 @@ def _registrars() -> list[Callable[[argparse._SubParsersAction[argparse.Argument
     import controller.cli
     import replay.cli
 
-    regs = [controller.cli.register, replay.cli.register]
-    try:
-        import bridge.commands
-    except ImportError:  # pragma: no cover - bridge commands are optional during development
-        return regs
-    regs.append(bridge.commands.register)
-    return regs
+    hooks = controller.cli.Hooks(**replay.cli.controller_hooks())
+    return [
+        lambda sub: controller.cli.register(sub, hooks),
+        replay.cli.register,
+    ]
 
 
 def build_parser() -> argparse.ArgumentParser:

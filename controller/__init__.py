@@ -2,7 +2,15 @@
 
 from controller.config import Config, load_config
 from controller.errors import ConfigError, ControllerError, SolverError, VisionError
-from controller.records import ZERO_COMMAND, Command, Decision, Frame, MarkerObservation, Measurement, State
+from controller.records import (
+    ZERO_COMMAND,
+    Command,
+    Decision,
+    Frame,
+    MarkerObservation,
+    Measurement,
+    State,
+)
 
 __all__ = [
     "ZERO_COMMAND",

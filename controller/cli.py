@@ -1,12 +1,254 @@
-"""Subcommands of the controller package: ``sim``, ``bench``, ``detect``."""
+"""Subcommands of the controller package: ``sim`` and ``bench`` (``detect`` lives in vision).
+
+Recording (``sim --record``) and extra bench sections come from packages that controller may
+not import; ``bridge.cli`` hands them in as hooks, so the layering of DESIGN.md holds.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
 
-__all__ = ["register"]
+from controller.config import TRIGGER_RULES, Config, load_config
+from controller.errors import ControllerError
+
+__all__ = ["Hooks", "Progress", "register"]
+
+RecordHook = Callable[[Path, Sequence[Any], argparse.Namespace], None]
+BenchHook = Callable[[argparse.Namespace], dict[str, object]]
+SensorHook = Callable[[Config], Any]
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the controller subcommands."""
-    del sub
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Hooks:
+    """What other packages add to the controller's commands."""
+
+    record: RecordHook | None = None
+    bench_sections: tuple[BenchHook, ...] = ()
+    vision_sensor: SensorHook | None = None
+
+
+class Progress:
+    """A one-line progress report on stderr, only when stderr is a terminal."""
+
+    def __init__(self, label: str, *, quiet: bool = False) -> None:
+        self.label = label
+        self.enabled = not quiet and sys.stderr.isatty()
+        self._last = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        """Report ``done`` of ``total``."""
+        if not self.enabled:
+            return
+        pct = int(100 * done / max(total, 1))
+        if pct == self._last and done != total:
+            return
+        self._last = pct
+        bar = "#" * (pct // 4)
+        end = "\n" if done >= total else ""
+        print(f"\r{self.label} [{bar:<25}] {done}/{total}", end=end, file=sys.stderr, flush=True)
+
+
+def _fail(msg: str) -> int:
+    print(f"auv-servo: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _fmt(value: object, spec: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, dict):
+        return f"{value['median']:{spec}}"
+    if isinstance(value, float | int):
+        return f"{value:{spec}}"
+    return str(value)
+
+
+def format_table(runs: Sequence[dict[str, Any]]) -> str:
+    """One row per run: the numbers people compare."""
+    head = (
+        f"{'rule':<9} {'steps':>5} {'triggers':>8} {'cost':>8} {'final err':>9} {'yaw err':>8} "
+        f"{'fov viol':>8} {'in viol':>7} {'min margin':>10} {'ms/trigger':>10} {'ocp p99':>8}"
+    )
+    lines = [head, "-" * len(head)]
+    for m in runs:
+        ocp = m.get("ocp_ms")
+        p99 = None if ocp is None else ocp["p99"]
+        lines.append(
+            f"{m['rule']:<9} {m['steps']:>5} {m['triggers']:>8} {_fmt(m['cost'], '8.3f')} "
+            f"{_fmt(m['final_error'], '9.4f')} {_fmt(m['final_yaw_error_deg'], '7.3f')}° "
+            f"{m['fov_violations']:>8} {m['input_violations']:>7} "
+            f"{_fmt(m['min_fov_margin'], '10.4f')} "
+            f"{_fmt(m['ms_per_trigger'], '10.3f')} {_fmt(p99, '8.3f')}"
+        )
+    return "\n".join(lines)
+
+
+def _load(args: argparse.Namespace) -> Config:
+    cfg = load_config(args.scenario)
+    if args.steps is not None:
+        if args.steps < 1:
+            raise ControllerError(f"--steps must be at least 1, got {args.steps}")
+        cfg = replace(cfg, scenario=replace(cfg.scenario, steps=args.steps))
+    if args.seed is not None:
+        cfg = replace(cfg, scenario=replace(cfg.scenario, seed=args.seed))
+    if args.horizon is not None:
+        cfg = replace(cfg, model=replace(cfg.model, horizon=args.horizon))
+    if args.sigma is not None:
+        cfg = replace(cfg, trigger=replace(cfg.trigger, sigma=args.sigma))
+    return cfg
+
+
+def _sim(args: argparse.Namespace, hooks: Hooks) -> int:
+    import math
+
+    from controller.sim import simulate
+
+    try:
+        cfg = _load(args)
+        rules = args.rule or [cfg.trigger.rule]
+        cfgs = [cfg.with_rule(rule) for rule in rules]  # replace() re-validates
+    except (ControllerError, ValueError) as err:
+        return _fail(str(err))
+    plot_dir = Path(args.plot) if args.plot else None
+    if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
+        return _fail(f"--plot {plot_dir}: exists and is not a directory")
+    if args.record and hooks.record is None:
+        return _fail("--record needs the replay package (not installed)")
+    sensor = None
+    if args.vision:
+        if hooks.vision_sensor is None:
+            return _fail("--vision needs the vision pipeline (controller.vision), not available")
+        sensor = hooks.vision_sensor(cfg)
+    results = []
+    for c in cfgs:
+        label = f"sim {cfg.scenario.name}/{c.trigger.rule}"
+        run = simulate(c, sensor=sensor, progress=Progress(label, quiet=args.json))
+        run.metrics["final_yaw_error_deg"] = math.degrees(
+            float(str(run.metrics["final_yaw_error_rad"]))
+        )
+        results.append(run)
+    metrics = [r.metrics for r in results]
+    out: dict[str, Any] = {"scenario": cfg.scenario.name, "runs": metrics}
+    plots: list[str] = []
+    if plot_dir is not None:
+        from controller.plots import plot_runs
+
+        plots = [str(p) for p in plot_runs(results, plot_dir, title=cfg.scenario.name)]
+        out["plots"] = plots
+    if args.record and hooks.record is not None:
+        hooks.record(Path(args.record), results, args)
+    if args.json:
+        print(json.dumps(out, indent=2, default=float))
+    else:
+        print(
+            f"scenario {cfg.scenario.name} ({cfg.source}), "
+            f"horizon {cfg.model.horizon}, dt {cfg.model.dt}"
+        )
+        print(format_table(metrics))
+        if plots:
+            print("plots: " + ", ".join(plots))
+    return 0
+
+
+def _bench(args: argparse.Namespace, hooks: Hooks) -> int:
+    from controller.bench import bench_ocp, bench_step
+
+    try:
+        cfg = load_config(args.scenario)
+    except ControllerError as err:
+        return _fail(str(err))
+    horizons = tuple(args.horizon or (6, 12, 25))
+    quiet = args.json or not sys.stderr.isatty()
+
+    def say(msg: str) -> None:
+        if not quiet:
+            print(f"bench: {msg}", file=sys.stderr, flush=True)
+
+    ocp_rows = bench_ocp(cfg, horizons, jit=not args.no_jit, progress=say)
+    step = bench_step(cfg)
+    out: dict[str, object] = {"ocp": ocp_rows, "step_us": step}
+    for section in hooks.bench_sections:
+        out.update(section(args))
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return 0
+    print(
+        f"OCP solve time over a closed-loop run of {cfg.scenario.name} "
+        f"({cfg.scenario.steps} solves)"
+    )
+    print(f"{'N':>3} {'solver':<11} {'median ms':>10} {'p99 ms':>8} {'ipopt/x':>8} {'build s':>8}")
+    for row in ocp_rows:
+        print(
+            f"{row['horizon']:>3} {row['solver']:<11} "
+            f"{row['median_ms']:>10.3f} {row['p99_ms']:>8.3f} "
+            f"{row['ipopt_ratio']:>8.1f} {row['build_s']:>8.2f}"
+        )
+    print(
+        f"open-loop step (between triggers): median {step['median']:.1f} us, "
+        f"p99 {step['p99']:.1f} us"
+    )
+    for key, value in out.items():
+        if key not in ("ocp", "step_us"):
+            print(f"{key}: {json.dumps(value)}")
+    return 0
+
+
+def register(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], hooks: Hooks | None = None
+) -> None:
+    """Add ``sim`` and ``bench``."""
+    hk = hooks if hooks is not None else Hooks()
+    sim = sub.add_parser(
+        "sim",
+        help="closed-loop simulation of a scenario under one or more trigger rules",
+        description=(
+            "Simulate the perturbed vehicle under the N-MPC with the chosen trigger rule(s) and "
+            "print a table (or --json). NAME_OR_PATH is a TOML file or the name of an embedded "
+            "scenario (paper, default)."
+        ),
+    )
+    sim.add_argument(
+        "--scenario", default="default", metavar="NAME_OR_PATH", help="scenario (default: default)"
+    )
+    sim.add_argument(
+        "--rule",
+        action="append",
+        choices=TRIGGER_RULES,
+        help="trigger rule; repeat for several runs",
+    )
+    sim.add_argument(
+        "--vision", action="store_true", help="rendered frames and the real detector in the loop"
+    )
+    sim.add_argument("--plot", metavar="DIR", help="write the paper's figures as PNG into DIR")
+    sim.add_argument(
+        "--record", metavar="BAG", help="write camera stream, ground truth and decisions as a bag"
+    )
+    sim.add_argument("--record-format", default="mcap", choices=("mcap", "rosbag1", "rosbag2"))
+    sim.add_argument("--json", action="store_true", help="machine-readable output on stdout")
+    sim.add_argument("--steps", type=int, help="override [scenario] steps")
+    sim.add_argument("--seed", type=int, help="override [scenario] seed")
+    sim.add_argument("--horizon", type=int, help="override [model] horizon")
+    sim.add_argument("--sigma", type=float, help="override [trigger] sigma")
+    sim.set_defaults(func=lambda a: _sim(a, hk))
+
+    bench = sub.add_parser(
+        "bench",
+        help="solver, scheduler, vision and replay timings (median, p99)",
+        description=(
+            "Time the OCP solvers on closed-loop problems against IPOPT, the open-loop step "
+            "and the edges (vision, replay)."
+        ),
+    )
+    bench.add_argument("--scenario", default="paper", metavar="NAME_OR_PATH")
+    bench.add_argument(
+        "--horizon", type=int, action="append", help="horizons to time (default 6, 12, 25)"
+    )
+    bench.add_argument("--no-jit", action="store_true", help="skip the JIT-compiled variants")
+    bench.add_argument("--json", action="store_true")
+    bench.set_defaults(func=lambda a: _bench(a, hk))

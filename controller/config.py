@@ -41,6 +41,7 @@ __all__ = [
 ]
 
 TRIGGER_RULES = ("classic", "periodic", "paper", "self")
+OCP_SOLVERS = ("auto", "sqp", "fatrop", "ipopt")
 
 
 def scenario_dir() -> Path:
@@ -87,15 +88,22 @@ class ModelConfig:
     """Sampling period, prediction horizon and constraint tightening.
 
     ``tightening_cap`` bounds the tightening radius (m); ``inf`` keeps the radius of Lemma 2
-    for every step, which makes long horizons infeasible (PAPER-NOTES).
+    for every step, which makes long horizons infeasible (PAPER-NOTES). ``solver`` picks the OCP
+    solver: ``sqp`` (sqpmethod + qrqp, single shooting), ``fatrop`` (structure-exploiting
+    interior point, multiple shooting), ``ipopt``, or ``auto`` (sqp up to horizon 10, else
+    fatrop). ``jit`` compiles the problem's functions to C at start-up (needs a C compiler).
     """
 
     dt: float = 0.15
     horizon: int = 6
     tightening_cap: float = math.inf
+    solver: str = "auto"
+    jit: bool = False
 
     def __post_init__(self) -> None:
         _positive("model", "dt", self.dt)
+        if self.solver not in OCP_SOLVERS:
+            raise _err("model", "solver", f"must be one of {OCP_SOLVERS}, got {self.solver!r}")
         if not 2 <= self.horizon <= 200:
             raise _err("model", "horizon", f"must be in [2, 200], got {self.horizon}")
         if not self.tightening_cap >= 0:
@@ -202,7 +210,9 @@ class DisturbanceConfig:
         _non_negative("disturbance", "current_speed", self.current_speed)
         if not 0.0 <= self.current_variation <= 1.0:
             raise _err(
-                "disturbance", "current_variation", f"must be in [0, 1], got {self.current_variation}"
+                "disturbance",
+                "current_variation",
+                f"must be in [0, 1], got {self.current_variation}",
             )
 
 
@@ -213,7 +223,9 @@ class TriggerConfig:
     ``w_bar`` is the disturbance bound per sample (m); when the file leaves it out it is
     derived as ``(sway_max + current_speed) * dt``. ``epsilon0`` is the radius of the paper's
     set E (Assumption 1), used only by the ``paper`` rule's constant ``L_E``; when left out it is
-    the norm of the start error.
+    the norm of the start error. ``d_max`` caps the interval (0: horizon - 1).
+    ``settle_radius`` (m) sets the settle set ``{J <= c}`` of the ``self`` rule,
+    ``c = settle_radius^2 (N max(q) + max(p))``: inside it the rule only promises to stay.
     """
 
     rule: str = "self"
@@ -222,6 +234,7 @@ class TriggerConfig:
     w_bar: float = 0.0075
     epsilon0: float = 1.0
     d_max: int = 0
+    settle_radius: float = 0.02
 
     def __post_init__(self) -> None:
         if self.rule not in TRIGGER_RULES:
@@ -232,73 +245,242 @@ class TriggerConfig:
             raise _err("trigger", "period", f"must be at least 1, got {self.period}")
         _non_negative("trigger", "w_bar", self.w_bar)
         _positive("trigger", "epsilon0", self.epsilon0)
+        _non_negative("trigger", "settle_radius", self.settle_radius)
         if self.d_max < 0:
             raise _err("trigger", "d_max", f"must be >= 0 (0: horizon - 1), got {self.d_max}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class VisionConfig:
-    """Vision pipeline settings (synthetic camera and detector)."""
+    """Vision pipeline settings (synthetic camera and detector).
+
+    ``effects`` switches the synthetic camera's underwater effects (colour attenuation, haze,
+    blur, uneven light, noise); ``turbidity`` scales attenuation, haze and blur (1 = coastal
+    water); ``noise_sigma`` is the sensor noise in digital numbers; ``jpeg_quality`` is the
+    quality of the rendered JPEG frames. An estimate is rejected when its corner reprojection
+    error exceeds ``max_reprojection_px`` or it lies more than ``max_jump_m`` from the prior.
+    """
 
     effects: bool = True
     refine_subpixel: bool = True
     max_jump_m: float = 0.3
     max_reprojection_px: float = 3.0
+    turbidity: float = 1.0
+    noise_sigma: float = 3.0
+    jpeg_quality: int = 90
 
     def __post_init__(self) -> None:
         _positive("vision", "max_jump_m", self.max_jump_m)
         _positive("vision", "max_reprojection_px", self.max_reprojection_px)
+        if not (math.isfinite(self.turbidity) and 0.0 <= self.turbidity <= 10.0):
+            raise _err("vision", "turbidity", f"must be in [0, 10], got {self.turbidity}")
+        if not (math.isfinite(self.noise_sigma) and 0.0 <= self.noise_sigma <= 50.0):
+            raise _err("vision", "noise_sigma", f"must be in [0, 50], got {self.noise_sigma}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise _err("vision", "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ServiceConfig:
-    """The live service on the vehicle."""
+    """The live service on the vehicle.
+
+    ``state_dir`` holds the flight recorder's MCAP files (systemd's ``StateDirectory``). The
+    recorder starts a new file once the current one passes ``recorder_max_bytes``, and ends a
+    chunk once it passes ``recorder_chunk_bytes``: a file cut short by SIGKILL loses at most the
+    chunk being filled. ``recorder_max_files`` keeps that many files, deleting the oldest
+    (0 keeps all).
+    """
 
     vehicle: str = "rov1"
     state_dir: str = "/var/lib/auv-servo"
     camera_timeout_ms: float = 500.0
     recorder_max_bytes: int = 64 * 1024 * 1024
+    recorder_chunk_bytes: int = 4096
+    recorder_max_files: int = 0
 
     def __post_init__(self) -> None:
-        if not self.vehicle or not all(c.isalnum() or c in "-_" for c in self.vehicle):
-            raise _err("service", "vehicle", f"must be a non-empty [A-Za-z0-9_-] name, got {self.vehicle!r}")
+        name_ok = self.vehicle.isascii() and all(c.isalnum() or c in "-_" for c in self.vehicle)
+        if not self.vehicle or not name_ok:
+            raise _err(
+                "service",
+                "vehicle",
+                f"must be a non-empty [A-Za-z0-9_-] name, got {self.vehicle!r}",
+            )
         _positive("service", "camera_timeout_ms", self.camera_timeout_ms)
         if self.recorder_max_bytes < 1024:
-            raise _err("service", "recorder_max_bytes", f"must be >= 1024, got {self.recorder_max_bytes}")
+            raise _err(
+                "service", "recorder_max_bytes", f"must be >= 1024, got {self.recorder_max_bytes}"
+            )
+        if not 256 <= self.recorder_chunk_bytes <= self.recorder_max_bytes:
+            raise _err(
+                "service",
+                "recorder_chunk_bytes",
+                f"must be in [256, recorder_max_bytes = {self.recorder_max_bytes}], "
+                f"got {self.recorder_chunk_bytes}",
+            )
+        if self.recorder_max_files < 0:
+            raise _err(
+                "service",
+                "recorder_max_files",
+                f"must be >= 0 (0: keep all), got {self.recorder_max_files}",
+            )
+
+
+ZENOH_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "serial")
+
+
+def _endpoints(key: str, values: tuple[str, ...]) -> None:
+    for value in values:
+        proto, sep, address = value.partition("/")
+        if not sep or not address or proto not in ZENOH_PROTOCOLS:
+            raise _err(
+                "zenoh",
+                key,
+                f"{value!r} is not a Zenoh endpoint <protocol>/<address> "
+                f"with a protocol in {ZENOH_PROTOCOLS}",
+            )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ZenohConfig:
-    """Zenoh session settings."""
+    """Zenoh session settings.
+
+    ``config`` names a Zenoh JSON5 file used as the base; the keys here override what they set
+    (``listen``/``connect`` only when non-empty). Multicast scouting is on only when
+    ``scouting`` is true, whatever the file says. TLS: ``tls_root_ca`` is the CA that signs
+    every certificate; ``tls_certificate``/``tls_private_key`` are this node's own pair, used
+    both to listen and to connect; ``tls_mtls`` makes a listener require, and a connector
+    present, a client certificate. ``acl`` names a JSON5 file with an ``access_control``
+    section (Zenoh 1.x). Relative paths are taken from the config file's folder.
+    """
 
     mode: str = "peer"
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
     scouting: bool = False
     config: str = ""
+    tls_root_ca: str = ""
+    tls_certificate: str = ""
+    tls_private_key: str = ""
+    tls_mtls: bool = False
+    acl: str = ""
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client"):
             raise _err("zenoh", "mode", f"must be 'peer' or 'client', got {self.mode!r}")
+        _endpoints("listen", self.listen)
+        _endpoints("connect", self.connect)
+        if bool(self.tls_certificate) != bool(self.tls_private_key):
+            raise _err(
+                "zenoh",
+                "tls_private_key" if self.tls_certificate else "tls_certificate",
+                "tls_certificate and tls_private_key go together",
+            )
+        if self.tls_mtls and not (self.tls_root_ca and self.tls_certificate):
+            raise _err(
+                "zenoh",
+                "tls_mtls",
+                "mutual TLS needs tls_root_ca, tls_certificate and tls_private_key",
+            )
+
+
+MAVLINK_FRAMES = ("body_offset_ned", "body_frd")
+MAVLINK_URL_SCHEMES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "serial:")
+
+
+def _url(key: str, value: str) -> None:
+    if value.startswith("/dev/"):
+        return  # a serial device, "/dev/ttyACM0,115200" as DESIGN.md writes it
+    if not value.startswith(MAVLINK_URL_SCHEMES):
+        raise _err(
+            "mavlink",
+            key,
+            f"{value!r} is not a MAVLink connection string: it must start with one of "
+            f"{', '.join(MAVLINK_URL_SCHEMES)} or be a /dev/ serial device",
+        )
+    _, _, address = value.partition(":")
+    if not address:
+        raise _err("mavlink", key, f"{value!r} has no address after the scheme")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MavlinkConfig:
-    """Vehicle link settings (pymavlink connection string)."""
+    """Vehicle link settings (ArduSub over MAVLink 2; see ``bridge/mavlink/README.md``).
+
+    ``url`` is the adapter's pymavlink connection string (``udpin:``, ``udpout:``, ``tcp:``,
+    ``tcpin:``, or a serial ``/dev/ttyACM0,115200`` or ``serial:/dev/ttyACM0,115200``); ``sim_url`` is the one ``vehicle-sim`` uses. The
+    adapter speaks as ``system_id``/``component_id`` (a GCS: ArduSub's ``SYSID_MYGCS`` /
+    ``MAV_GCS_SYSID`` must match ``system_id``) to the autopilot ``target_system`` /
+    ``target_component``. ``command`` picks ``guided`` (``SET_POSITION_TARGET_LOCAL_NED`` in
+    ``frame``, needs a position estimate) or ``manual`` (``MANUAL_CONTROL``; stick units per
+    m/s and per rad/s are ``manual_x_per_mps``, ``manual_z_per_mps``, ``manual_r_per_rad_s``).
+    Setpoints are repeated at ``rate_hz``. The vehicle link is lost (failsafe) after
+    ``heartbeat_timeout_s`` without a vehicle heartbeat; arming and mode changes wait
+    ``ack_timeout_s`` for each of up to three ``COMMAND_ACK`` tries. ``vision_position_estimate``
+    lets the service send the marker pose as ``VISION_POSITION_ESTIMATE``; ``pilot_keepalive``
+    sends a neutral ``MANUAL_CONTROL`` with each GUIDED setpoint so that ArduSub's pilot-input
+    failsafe does not fire. ``signing_key`` names a MAVLink 2 signing key file (mode 0600).
+    ``sim_tau_s``, ``sim_gain`` and ``sim_setpoint_timeout_s`` shape how ``vehicle-sim``
+    follows setpoints: a first-order lag to ``sim_gain`` times the command, zeroed after the
+    timeout (ArduSub: 3 s).
+    """
 
     url: str = "udpin:0.0.0.0:14550"
     command: str = "guided"
     rate_hz: float = 10.0
     system_id: int = 255
     signing_key: str = ""
+    component_id: int = 191
+    target_system: int = 1
+    target_component: int = 1
+    frame: str = "body_offset_ned"
+    heartbeat_timeout_s: float = 3.0
+    ack_timeout_s: float = 1.0
+    vision_position_estimate: bool = False
+    pilot_keepalive: bool = False
+    manual_x_per_mps: float = 1000.0
+    manual_z_per_mps: float = 500.0
+    manual_r_per_rad_s: float = 1000.0
+    sim_url: str = "udpout:127.0.0.1:14550"
+    sim_tau_s: float = 1.5
+    sim_gain: float = 0.78
+    sim_setpoint_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
+        _url("url", self.url)
+        _url("sim_url", self.sim_url)
         if self.command not in ("guided", "manual"):
             raise _err("mavlink", "command", f"must be 'guided' or 'manual', got {self.command!r}")
-        if self.rate_hz < 5.0:
-            raise _err("mavlink", "rate_hz", f"must be >= 5 Hz (ArduSub times out), got {self.rate_hz}")
-        if not 1 <= self.system_id <= 255:
-            raise _err("mavlink", "system_id", f"must be in [1, 255], got {self.system_id}")
+        if not (math.isfinite(self.rate_hz) and 5.0 <= self.rate_hz <= 100.0):
+            raise _err(
+                "mavlink",
+                "rate_hz",
+                f"must be in [5, 100] Hz (ArduSub times out), got {self.rate_hz}",
+            )
+        for key in ("system_id", "target_system"):
+            value = getattr(self, key)
+            if not 1 <= value <= 255:
+                raise _err("mavlink", key, f"must be in [1, 255], got {value}")
+        for key in ("component_id", "target_component"):
+            value = getattr(self, key)
+            if not 0 <= value <= 255:
+                raise _err("mavlink", key, f"must be in [0, 255], got {value}")
+        if self.system_id == self.target_system:
+            raise _err("mavlink", "target_system", f"must differ from system_id = {self.system_id}")
+        if self.frame not in MAVLINK_FRAMES:
+            raise _err("mavlink", "frame", f"must be one of {MAVLINK_FRAMES}, got {self.frame!r}")
+        for key in (
+            "heartbeat_timeout_s",
+            "ack_timeout_s",
+            "manual_x_per_mps",
+            "manual_z_per_mps",
+            "manual_r_per_rad_s",
+            "sim_setpoint_timeout_s",
+        ):
+            _positive("mavlink", key, getattr(self, key))
+        _non_negative("mavlink", "sim_tau_s", self.sim_tau_s)
+        if not (math.isfinite(self.sim_gain) and 0.0 < self.sim_gain <= 1.0):
+            raise _err("mavlink", "sim_gain", f"must be in (0, 1], got {self.sim_gain}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -422,11 +604,13 @@ def load_config(name_or_path: str | Path) -> Config:
         ConfigError: naming the file when it is missing, not TOML, or invalid.
     """
     path = Path(name_or_path)
-    if not path.exists() and path.suffix == "" and path.parent == Path("."):
+    if not path.exists() and path.suffix == "" and path.parent == Path():
         path = scenario_dir() / f"{name_or_path}.toml"
     if not path.is_file():
         names = sorted(p.stem for p in scenario_dir().glob("*.toml"))
-        raise ConfigError(f"{name_or_path}: no such scenario file or name (names: {', '.join(names)})")
+        raise ConfigError(
+            f"{name_or_path}: no such scenario file or name (names: {', '.join(names)})"
+        )
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError) as err:

@@ -1,7 +1,7 @@
-"""Visibility, range and input constraints (eqs. 8a-8e, 9), their tightening, and the paper's constants.
+"""Visibility and range constraints (eqs. 8a-8e), their tightening, and the paper's constants.
 
-Each state constraint is written ``g_i(x) >= 0`` and scaled so that ``g_i`` is a distance in
-metres for a fixed heading; that makes the field-of-view margin readable and gives each
+Each of the seven state constraints is written ``g_i(x) >= 0`` and scaled so that ``g_i`` is a
+distance in metres for a fixed heading; that makes the field-of-view margin readable and gives each
 ``g_i`` a simple bound on its gradient, which the tightening ``X_j = X ~ B(r_j)`` needs.
 
 The field of view is the exact one of a pinhole camera at the body origin looking along body
@@ -38,10 +38,8 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 CONSTRAINT_NAMES = (
-    "right_edge_corner_left",
-    "right_edge_corner_right",
-    "left_edge_corner_left",
-    "left_edge_corner_right",
+    "right_edge",
+    "left_edge",
     "bottom_edge_corner_left",
     "bottom_edge_corner_right",
     "top_edge_corner_left",
@@ -80,8 +78,10 @@ def _corner_terms(x: Any, y_c: float, cos: Any, sin: Any) -> tuple[Any, Any]:
     return depth, lateral
 
 
-def visibility(x: Any, geo: Geometry, *, cos: Any = np.cos, sin: Any = np.sin, sqrt: Any = np.sqrt) -> list[Any]:
-    """The nine constraints ``g_i(x) >= 0`` of the exact visible set, in ``CONSTRAINT_NAMES`` order.
+def visibility(
+    x: Any, geo: Geometry, *, cos: Any = np.cos, sin: Any = np.sin, sqrt: Any = np.sqrt
+) -> list[Any]:
+    """The seven constraints ``g_i(x) >= 0`` of the exact visible set (``CONSTRAINT_NAMES`` order).
 
     Generic over numpy and CasADi (pass ``ca.cos``, ``ca.sin``, ``ca.sqrt``).
     """
@@ -90,10 +90,13 @@ def visibility(x: Any, geo: Geometry, *, cos: Any = np.cos, sin: Any = np.sin, s
     nb = 1.0 / math.sqrt(1.0 + tb * tb)
     out: list[Any] = []
     corners = (-geo.y_t, geo.y_t)
-    for s in (1.0, -1.0):  # right edge (lateral <= tan(a/2) depth), then left edge
-        for y_c in corners:
-            depth, lateral = _corner_terms(x, y_c, cos, sin)
-            out.append(sa * depth - s * ca_ * lateral)
+    # Right edge (lateral <= tan(a/2) depth): the corner coefficient is -y_c cos(psi + a/2),
+    # so the right corner (+y_T) binds whenever |psi + a/2| < pi/2; the left edge likewise
+    # binds at -y_T whenever |psi - a/2| < pi/2. Outside that domain the target cannot be in
+    # view from chi < 0 anyway. Two constraints instead of four keep the QP small.
+    for s, y_c in ((1.0, geo.y_t), (-1.0, -geo.y_t)):
+        depth, lateral = _corner_terms(x, y_c, cos, sin)
+        out.append(sa * depth - s * ca_ * lateral)
     z = x[2]
     for s in (1.0, -1.0):  # bottom edge (z_c - z <= tan(b/2) depth with z_c = +z_T), then top
         for y_c in corners:
@@ -113,8 +116,7 @@ def visibility_bound(x: Any, geo: Geometry, radius: Any, *, sqrt: Any = np.sqrt)
     sb = math.sin(geo.half_b)
     out: list[Any] = []
     dists = [sqrt(chi**2 + (y_c - y) ** 2) + radius for y_c in (-geo.y_t, geo.y_t)]
-    out.extend(sqrt(1.0 + d**2) for d in dists)
-    out.extend(sqrt(1.0 + d**2) for d in dists)
+    out.extend(sqrt(1.0 + d**2) for d in (dists[1], dists[0]))
     out.extend(sqrt(1.0 + (sb * d) ** 2) for d in dists)
     out.extend(sqrt(1.0 + (sb * d) ** 2) for d in dists)
     out.append((sqrt(chi**2 + y**2) + radius) / geo.range_max)

@@ -98,7 +98,9 @@ class Plant:
     @classmethod
     def create(cls, x0: FloatArray, dt: float, disturbance: DisturbanceConfig, seed: int) -> Plant:
         """A plant at ``x0`` with its own seeded random stream."""
-        plant = cls(dt=dt, disturbance=disturbance, seed=seed, x=np.asarray(x0, dtype=np.float64).copy())
+        plant = cls(
+            dt=dt, disturbance=disturbance, seed=seed, x=np.asarray(x0, dtype=np.float64).copy()
+        )
         plant.rng = np.random.default_rng(seed)
         plant.sway = float(plant.rng.uniform(-1.0, 1.0)) * disturbance.sway_max
         return plant
@@ -110,7 +112,9 @@ class Plant:
         el = math.radians(d.current_elevation_deg)
         speed = d.current_speed * self.current_scale
         # z points down: a positive elevation (upwards) has a negative z component.
-        return speed * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el), 0.0])
+        return speed * np.array(
+            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el), 0.0]
+        )
 
     def step(self, v: FloatArray) -> FloatArray:
         """Advance one sample under command ``v``; returns the new true state."""
@@ -125,7 +129,11 @@ class Plant:
         self.x = step(self.x, np.asarray(v, dtype=np.float64), self.dt) + w
         # Slow, bounded processes: an AR(1) walk clipped to its bound.
         if d.sway_max > 0:
-            self.sway = float(np.clip(0.95 * self.sway + rng.normal(0.0, 0.3 * d.sway_max), -d.sway_max, d.sway_max))
+            self.sway = float(
+                np.clip(
+                    0.95 * self.sway + rng.normal(0.0, 0.3 * d.sway_max), -d.sway_max, d.sway_max
+                )
+            )
         if d.current_variation > 0:
             lo = 1.0 - d.current_variation
             self.current_scale = float(np.clip(self.current_scale + rng.normal(0.0, 0.02), lo, 1.0))

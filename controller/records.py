@@ -13,13 +13,13 @@ from typing import Any, NamedTuple
 
 __all__ = [
     "DECISION_FIELDS_COMPARED",
+    "ZERO_COMMAND",
     "Command",
     "Decision",
     "Frame",
     "MarkerObservation",
     "Measurement",
     "State",
-    "ZERO_COMMAND",
     "decision_from_dict",
     "decision_to_dict",
 ]
@@ -163,7 +163,9 @@ def decision_from_dict(data: Mapping[str, Any]) -> Decision:
         plan=tuple(Command(*(float(v) for v in c)) for c in data.get("plan", ())),
         d=None if data.get("d") is None else int(data["d"]),
         rule=str(data.get("rule", "")),
-        inequality={k: tuple(float(v) for v in vals) for k, vals in data.get("inequality", {}).items()},
+        inequality={
+            k: tuple(float(v) for v in vals) for k, vals in data.get("inequality", {}).items()
+        },
         solver=data.get("solver"),
         reason=data.get("reason"),
         cost=None if data.get("cost") is None else float(data["cost"]),
@@ -171,5 +173,15 @@ def decision_from_dict(data: Mapping[str, Any]) -> Decision:
     )
 
 
-DECISION_FIELDS_COMPARED = ("k", "stamp_ns", "triggered", "x", "command", "plan", "d", "rule", "reason")
+DECISION_FIELDS_COMPARED = (
+    "k",
+    "stamp_ns",
+    "triggered",
+    "x",
+    "command",
+    "plan",
+    "d",
+    "rule",
+    "reason",
+)
 """Fields that define a decision for regression (timings and solver timings are excluded)."""

@@ -1,0 +1,458 @@
+"""The optimal control problem of eq. 10 in CasADi, on the error ``x - x_d``, warm-started.
+
+Two transcriptions of the same problem:
+
+* ``sqp``: single shooting (the inputs are the only unknowns), solved by ``sqpmethod`` with the
+  active-set QP solver ``qrqp`` and an exact, eigenvalue-clipped Hessian. Fastest for short
+  horizons; the whole call is wrapped in one CasADi ``Function`` so Python pays one call.
+* ``fatrop``: multiple shooting (states and inputs per stage), solved by ``fatrop``, an
+  interior-point solver that exploits the stage structure; its cost grows linearly in ``N``, so
+  it is the choice for long horizons, where qrqp's tails explode (PAPER-NOTES).
+
+IPOPT on the same transcription is the fallback when the fast solver fails, and the
+reference the tests compare against. Every solution is checked independently of the solver's
+own flag: the tightened constraints are evaluated at the returned inputs.
+
+The terminal set of eq. 10d is left out on purpose: no terminal controller satisfying
+Assumption 2 exists for this underactuated model with a diagonal ``P`` (PAPER-NOTES, point 4);
+the terminal cost ``E`` stays and the trigger rule does not rely on a terminal set.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.constraints import Geometry, tightening_radii, visibility, visibility_bound
+from controller.errors import SolverError
+from controller.model import f_nominal, lipschitz_tight, rollout
+
+__all__ = ["N_CONSTRAINTS", "Ocp", "OcpSolution"]
+
+FloatArray = NDArray[np.float64]
+
+N_CONSTRAINTS = 7
+"""State constraints per stage (see ``controller.constraints.CONSTRAINT_NAMES``)."""
+
+FEASIBILITY_TOL = 1e-6
+"""Largest violation of a tightened constraint (m) that still counts as feasible."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class OcpSolution:
+    """One solve of the OCP.
+
+    Attributes:
+        inputs: the optimal sequence ``V*(k|k) ... V*(k+N-1|k)``, shape ``(N, 3)``.
+        states: the nominal predictions ``x(k|k) ... x(k+N|k)``, shape ``(N + 1, 4)``.
+        cost: ``J*_N`` at the solution (on the error to the goal).
+        status: ``"solve_succeeded"``, ``"fallback_ipopt"`` or ``"failed: ..."``.
+        success: the solution is usable (constraints met within tolerance).
+        solver: the solver that produced it.
+        iterations: solver iterations (of the solver that produced it).
+        max_violation: largest violation of the tightened constraints (0 when met).
+    """
+
+    inputs: FloatArray
+    states: FloatArray
+    cost: float
+    status: str
+    success: bool
+    solver: str
+    iterations: int
+    max_violation: float
+
+
+def _sqp_options(jit: bool) -> dict[str, Any]:
+    opts: dict[str, Any] = {
+        "qpsol": "qrqp",
+        "qpsol_options": {
+            "print_iter": False,
+            "print_header": False,
+            "print_info": False,
+            "error_on_fail": False,
+        },
+        "print_header": False,
+        "print_iteration": False,
+        "print_time": False,
+        "print_status": False,
+        "hessian_approximation": "exact",
+        "convexify_strategy": "eigen-clip",
+        "max_iter": 100,
+        "max_iter_eig": 1000,
+        "tol_pr": 1e-9,
+        "tol_du": 1e-9,
+        "error_on_fail": False,
+    }
+    if jit:
+        opts.update(_jit_options())
+    return opts
+
+
+def _fatrop_options(jit: bool) -> dict[str, Any]:
+    opts: dict[str, Any] = {
+        "structure_detection": "auto",
+        "print_time": False,
+        "error_on_fail": False,
+        "fatrop": {"print_level": 0, "mu_init": 1e-4, "tol": 1e-9, "max_iter": 500},
+    }
+    if jit:
+        opts.update(_jit_options())
+    return opts
+
+
+def _ipopt_options() -> dict[str, Any]:
+    return {
+        "print_time": False,
+        "error_on_fail": False,
+        "ipopt": {
+            "print_level": 0,
+            "sb": "yes",
+            "tol": 1e-10,
+            "acceptable_tol": 1e-8,
+            "max_iter": 1000,
+            "warm_start_init_point": "yes",
+            "warm_start_bound_push": 1e-9,
+            "warm_start_mult_bound_push": 1e-9,
+            "mu_init": 1e-4,
+        },
+    }
+
+
+def _jit_options() -> dict[str, Any]:
+    return {
+        "jit": True,
+        "compiler": "shell",
+        "jit_options": {"flags": ["-O2"], "verbose": False},
+    }
+
+
+class Ocp:
+    """Eq. 10 for one configuration; keeps its own warm start between solves.
+
+    Args:
+        cfg: the configuration (model, limits, cost, camera, target, trigger.w_bar).
+        horizon: overrides ``[model] horizon``.
+        solver: overrides ``[model] solver`` (``auto``, ``sqp``, ``fatrop``, ``ipopt``).
+        radii: tightening radii ``r_0..r_N``; default ``sum_{i<j} L_f^i w_bar`` with the tight
+            ``L_f``, capped at ``[model] tightening_cap``.
+        jit: overrides ``[model] jit``.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        horizon: int | None = None,
+        solver: str | None = None,
+        radii: FloatArray | None = None,
+        jit: bool | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.horizon = n = horizon if horizon is not None else cfg.model.horizon
+        self.dt = cfg.model.dt
+        choice = solver if solver is not None else cfg.model.solver
+        if choice == "auto":
+            choice = "sqp" if n <= 10 else "fatrop"
+        if choice not in ("sqp", "fatrop", "ipopt"):
+            raise SolverError(f"unknown OCP solver {choice!r}")
+        self.solver_name = choice
+        self.geometry = Geometry.from_config(cfg)
+        l_f = lipschitz_tight(cfg.limits.u_max, cfg.model.dt)
+        if radii is None:
+            radii = tightening_radii(n, l_f, cfg.trigger.w_bar, cfg.model.tightening_cap)
+        if radii.shape != (n + 1,):
+            raise SolverError(f"radii must have {n + 1} entries, got {radii.shape}")
+        self.radii = np.asarray(radii, dtype=np.float64)
+        self.u_bound = np.array([cfg.limits.u_max, cfg.limits.w_max, cfg.limits.r_max])
+        self.q = np.diag(cfg.cost.q)
+        self.r = np.diag(cfg.cost.r)
+        self.p = np.diag(cfg.cost.p)
+        use_jit = cfg.model.jit if jit is None else jit
+        self.multiple_shooting = choice == "fatrop"
+        self._build_evaluators()
+        self._build_solvers(use_jit)
+        self.reset()
+
+    # ------------------------------------------------------------------ building
+    def _stage_constraints(self, x: Any, radius: Any) -> list[Any]:
+        g = visibility(x, self.geometry, cos=ca.cos, sin=ca.sin, sqrt=ca.sqrt)
+        lip = visibility_bound(x, self.geometry, radius, sqrt=ca.sqrt)
+        return [gi - li * radius for gi, li in zip(g, lip, strict=True)]
+
+    def _stage_cost(self, x: Any, v: Any, goal: Any) -> Any:
+        e = x - goal
+        return ca.bilin(ca.DM(self.q), e, e) + ca.bilin(ca.DM(self.r), v, v)
+
+    def _build_evaluators(self) -> None:
+        """Single-shooting cost and constraint maps, used to check any input sequence."""
+        n = self.horizon
+        v = ca.SX.sym("V", 3 * n)
+        x0 = ca.SX.sym("x0", 4)
+        goal = ca.SX.sym("goal", 4)
+        radii = ca.SX.sym("radii", n + 1)
+        x = x0
+        cost: Any = 0
+        g: list[Any] = []
+        for j in range(n):
+            vj = v[3 * j : 3 * j + 3]
+            cost += self._stage_cost(x, vj, goal)
+            x = ca.vertcat(*f_nominal(x, vj, self.dt, cos=ca.cos, sin=ca.sin))
+            g += self._stage_constraints(x, radii[j + 1])
+        e = x - goal
+        cost += ca.bilin(ca.DM(self.p), e, e)
+        self._ss = {"x": v, "p": ca.vertcat(x0, goal, radii), "f": cost, "g": ca.vertcat(*g)}
+        self._eval = ca.Function("ocp_eval", [v, x0, goal, radii], [cost, ca.vertcat(*g)])
+
+    def _build_multiple_shooting(self) -> dict[str, Any]:
+        n = self.horizon
+        x0 = ca.SX.sym("x0", 4)
+        goal = ca.SX.sym("goal", 4)
+        radii = ca.SX.sym("radii", n + 1)
+        xs = [ca.SX.sym(f"x{j}", 4) for j in range(n + 1)]
+        vs = [ca.SX.sym(f"v{j}", 3) for j in range(n)]
+        # fatrop's structure detection wants, per stage k: the gap x_(k+1) - f(x_k, u_k), then
+        # the path constraints on x_k (at k = 0 the initial condition, an equality).
+        w: list[Any] = []
+        g: list[Any] = []
+        cost: Any = 0
+        for j in range(n):
+            w += [xs[j], vs[j]]
+            cost += self._stage_cost(xs[j], vs[j], goal)
+            g.append(
+                xs[j + 1] - ca.vertcat(*f_nominal(xs[j], vs[j], self.dt, cos=ca.cos, sin=ca.sin))
+            )
+            if j == 0:
+                g.append(xs[0] - x0)
+            else:
+                g.append(ca.vertcat(*self._stage_constraints(xs[j], radii[j])))
+        g.append(ca.vertcat(*self._stage_constraints(xs[n], radii[n])))
+        w.append(xs[n])
+        e = xs[n] - goal
+        cost += ca.bilin(ca.DM(self.p), e, e)
+        return {
+            "x": ca.vertcat(*w),
+            "p": ca.vertcat(x0, goal, radii),
+            "f": cost,
+            "g": ca.vertcat(*g),
+        }
+
+    def _build_solvers(self, jit: bool) -> None:
+        n = self.horizon
+        if self.multiple_shooting:
+            nlp = self._build_multiple_shooting()
+            lbx = np.full(7 * n + 4, -np.inf)
+            ubx = np.full(7 * n + 4, np.inf)
+            for j in range(n):
+                lbx[7 * j + 4 : 7 * j + 7] = -self.u_bound
+                ubx[7 * j + 4 : 7 * j + 7] = self.u_bound
+            eq = (
+                [True] * 8
+                + ([True] * 4 + [False] * N_CONSTRAINTS) * (n - 1)
+                + [False] * N_CONSTRAINTS
+            )
+            lbg = np.zeros(len(eq))
+            ubg = np.array([0.0 if e else np.inf for e in eq])
+            opts = _fatrop_options(jit)
+            opts["equality"] = eq
+            fast = ca.nlpsol("ocp_fatrop", "fatrop", nlp, opts)
+        else:
+            nlp = self._ss
+            lbx = np.tile(-self.u_bound, n)
+            ubx = np.tile(self.u_bound, n)
+            lbg = np.zeros(N_CONSTRAINTS * n)
+            ubg = np.full(N_CONSTRAINTS * n, np.inf)
+            fast = ca.nlpsol("ocp_sqp", "sqpmethod", nlp, _sqp_options(jit))
+        self._nw = int(nlp["x"].numel())
+        self._ng = int(nlp["g"].numel())
+        self._bounds = {
+            "lbx": ca.DM(lbx),
+            "ubx": ca.DM(ubx),
+            "lbg": ca.DM(lbg),
+            "ubg": ca.DM(ubg),
+        }
+        self._ipopt = ca.nlpsol("ocp_ipopt", "ipopt", nlp, _ipopt_options())
+        if self.solver_name == "ipopt":
+            fast = self._ipopt
+        # One Function around the fast solve and its independent check: Python pays one call,
+        # bounds are constants, and the returned inputs are re-simulated and their tightened
+        # constraints evaluated inside the same call.
+        w0 = ca.MX.sym("w0", self._nw)
+        p = ca.MX.sym("p", 8 + n + 1)
+        lam_x = ca.MX.sym("lam_x", self._nw)
+        lam_g = ca.MX.sym("lam_g", self._ng)
+        res = fast(x0=w0, p=p, lam_x0=lam_x, lam_g0=lam_g, **self._bounds)
+        inputs = self._inputs_expr(res["x"])
+        cost, g = self._eval(inputs, p[0:4], p[4:8], p[8:])
+        box = ca.mmax(ca.fabs(ca.reshape(inputs, 3, n)) - ca.repmat(ca.DM(self.u_bound), 1, n))
+        viol = ca.fmax(0, ca.fmax(-ca.mmin(g), box))
+        self._fast_raw = fast
+        self._fast = ca.Function(
+            "ocp_step",
+            [w0, p, lam_x, lam_g],
+            [inputs, res["lam_x"], res["lam_g"], cost, viol],
+        )
+
+    def _inputs_expr(self, w: Any) -> Any:
+        """The inputs ``V`` (as a ``3N`` column) out of the decision vector ``w``."""
+        if not self.multiple_shooting:
+            return w
+        return ca.vertcat(*[w[7 * j + 4 : 7 * j + 7] for j in range(self.horizon)])
+
+    # ------------------------------------------------------------------ warm start
+    def reset(self) -> None:
+        """Forget the warm start (zero inputs, zero multipliers)."""
+        self._v_guess = np.zeros((self.horizon, 3))
+        self._lam_x = np.zeros(self._nw)
+        self._lam_g = np.zeros(self._ng)
+
+    def set_guess(self, inputs: FloatArray) -> None:
+        """Use ``inputs`` as the primal warm start of the next solve (multipliers kept)."""
+        self._v_guess = np.asarray(inputs, dtype=np.float64).reshape(self.horizon, 3).copy()
+
+    def shift(self, m: int) -> None:
+        """Shift the warm start by ``m`` stages, as the next trigger comes ``m`` samples later.
+
+        The inputs are padded with zeros (hold still), the same tail the trigger rule's
+        candidate uses; the multipliers are shifted stage by stage and padded with zeros.
+        """
+        if m <= 0:
+            return
+        n = self.horizon
+        m = min(m, n)
+        v = np.zeros((n, 3))
+        v[: n - m] = self._v_guess[m:]
+        self._v_guess = v
+        per_x = 7 if self.multiple_shooting else 3
+        lam_x = np.zeros(self._nw)
+        lam_x[: per_x * (n - m)] = self._lam_x[per_x * m : per_x * n]
+        self._lam_x = lam_x
+        lam_g = np.zeros(self._ng)
+        if self.multiple_shooting:
+            # Blocks: stage 0 is [gap (4), initial condition (4)], stage j >= 1 is
+            # [gap (4), path (7)], then the terminal path (7). Shift the interior stages.
+            per = 4 + N_CONSTRAINTS
+            first = 8
+            for j in range(1, n - m):
+                src = first + per * (j + m - 1)
+                dst = first + per * (j - 1)
+                lam_g[dst : dst + per] = self._lam_g[src : src + per]
+        else:
+            per = N_CONSTRAINTS
+            lam_g[: per * (n - m)] = self._lam_g[per * m : per * n]
+        self._lam_g = lam_g
+
+    def _primal_guess(self, x0: FloatArray) -> FloatArray:
+        if not self.multiple_shooting:
+            return self._v_guess.ravel()
+        xs = rollout(x0, self._v_guess, self.dt)
+        w = np.empty(self._nw)
+        for j in range(self.horizon):
+            w[7 * j : 7 * j + 4] = xs[j]
+            w[7 * j + 4 : 7 * j + 7] = self._v_guess[j]
+        w[7 * self.horizon :] = xs[self.horizon]
+        return w
+
+    def _inputs_of(self, w: FloatArray) -> FloatArray:
+        if not self.multiple_shooting:
+            return w.reshape(self.horizon, 3)
+        return np.stack([w[7 * j + 4 : 7 * j + 7] for j in range(self.horizon)])
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(
+        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray
+    ) -> tuple[float, FloatArray]:
+        """Cost and tightened constraint values ``(N, 9)`` of ``inputs`` applied from ``x0``."""
+        cost, g = self._eval(inputs.ravel(), x0, goal, self.radii)
+        return float(cost), np.asarray(g, dtype=np.float64).reshape(self.horizon, N_CONSTRAINTS)
+
+    def _violation(
+        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray
+    ) -> tuple[float, float]:
+        cost, g = self.evaluate(x0, goal, inputs)
+        box = float(np.max(np.abs(inputs) - self.u_bound[None, :]))
+        return cost, max(0.0, -float(g.min()), box)
+
+    # ------------------------------------------------------------------ solving
+    def solve(self, x0: FloatArray, goal: FloatArray) -> OcpSolution:
+        """Solve from the measured state ``x0`` to ``goal``, warm-started; falls back to IPOPT.
+
+        Never raises on a numerical failure: the solution's ``success`` and ``status`` say so.
+        """
+        x0 = np.asarray(x0, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        p = np.concatenate([x0, goal, self.radii])
+        w0 = self._primal_guess(x0)
+        inputs: FloatArray
+        try:
+            v, lam_x, lam_g, cost_dm, viol_dm = self._fast(w0, p, self._lam_x, self._lam_g)
+            stats = self._fast.stats()
+            ok = bool(stats.get("success", False))
+            why = str(stats.get("return_status", "unknown"))
+            iters = int(stats.get("iter_count", -1))
+            inputs = np.asarray(v, dtype=np.float64).reshape(self.horizon, 3)
+            cost, viol = float(cost_dm), float(viol_dm)
+        except RuntimeError as err:  # CasADi raises on evaluation errors (NaN, etc.)
+            ok, why, iters = False, f"exception: {err}".splitlines()[0], -1
+            inputs, cost, viol = self._v_guess, math.nan, math.inf
+        solver, status = self.solver_name, "solve_succeeded"
+        if not (ok and viol <= FEASIBILITY_TOL and math.isfinite(cost)):
+            res = self._ipopt(x0=w0, p=p, lam_x0=self._lam_x, lam_g0=self._lam_g, **self._bounds)
+            stats = self._ipopt.stats()
+            w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]
+            iters = int(stats.get("iter_count", -1))
+            inputs = self._inputs_of(np.asarray(w, dtype=np.float64).ravel())
+            cost, viol = self._violation(x0, goal, inputs)
+            solver = "ipopt"
+            if stats.get("success", False) and viol <= FEASIBILITY_TOL and math.isfinite(cost):
+                status = "fallback_ipopt" if self.solver_name != "ipopt" else "solve_succeeded"
+            else:
+                status = f"failed: {self.solver_name} {why}; ipopt {stats.get('return_status')}"
+        success = status != "" and not status.startswith("failed")
+        if success:
+            self._v_guess = inputs.copy()
+            self._lam_x = np.asarray(lam_x, dtype=np.float64).ravel()
+            self._lam_g = np.asarray(lam_g, dtype=np.float64).ravel()
+        else:
+            self.reset()
+        return OcpSolution(
+            inputs=inputs.copy(),
+            states=rollout(x0, inputs, self.dt),
+            cost=cost,
+            status=status,
+            success=success,
+            solver=solver,
+            iterations=iters,
+            max_violation=viol,
+        )
+
+    def solve_reference(self, x0: FloatArray, goal: FloatArray) -> OcpSolution:
+        """IPOPT alone, from a cold start: the independent reference for tests and the bench."""
+        x0 = np.asarray(x0, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        p = np.concatenate([x0, goal, self.radii])
+        saved = self._v_guess
+        self._v_guess = np.zeros((self.horizon, 3))
+        w0 = self._primal_guess(x0)
+        self._v_guess = saved
+        res = self._ipopt(x0=w0, p=p, **self._bounds)
+        stats = self._ipopt.stats()
+        inputs = self._inputs_of(np.asarray(res["x"], dtype=np.float64).ravel())
+        cost, viol = self._violation(x0, goal, inputs)
+        ok = bool(stats.get("success", False)) and viol <= FEASIBILITY_TOL
+        return OcpSolution(
+            inputs=inputs,
+            states=rollout(x0, inputs, self.dt),
+            cost=cost,
+            status="solve_succeeded" if ok else f"failed: ipopt {stats.get('return_status')}",
+            success=ok,
+            solver="ipopt",
+            iterations=int(stats.get("iter_count", -1)),
+            max_violation=viol,
+        )

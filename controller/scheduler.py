@@ -1,0 +1,234 @@
+"""Algorithm 1 with its indexing fixed: one step per sample, a measurement only at a trigger.
+
+At a trigger ``k_i`` the scheduler asks the driver for a measurement (the vision tracking
+algorithm, or the true state in pure simulation), solves the OCP and lets the rule pick
+``d_i``; it then applies ``V*(k_i|k_i) ... V*(k_i + d_i - 1|k_i)`` (PAPER-NOTES, point 5) and
+asks for nothing until ``k_i + d_i``. Any fault (target lost, solver failed) gives a zero
+command at once and a trigger at the next sample, never a stale input.
+
+The scheduler is pure: no clock unless the driver passes a ``timer``, no I/O. Given the same
+measurements it takes the same decisions, bit for bit, in sim, replay and live.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.model import rollout
+from controller.ocp import FEASIBILITY_TOL, Ocp, OcpSolution
+from controller.records import ZERO_COMMAND, Command, Decision, Measurement, State
+from controller.triggers import TriggerChoice, TriggerRule, make_rule
+
+__all__ = ["MeasureFn", "Scheduler", "Timer"]
+
+FloatArray = NDArray[np.float64]
+MeasureFn = Callable[[State | None], Measurement]
+"""Called only at a trigger, with the scheduler's predicted state as a prior (or ``None``)."""
+Timer = Callable[[], float]
+"""A monotonic clock in seconds, injected by the driver (timings only; never used to decide)."""
+
+
+def _no_timer() -> float:
+    return 0.0
+
+
+class Scheduler:
+    """The decision core's one stateful object.
+
+    Args:
+        cfg: the configuration.
+        rule: a trigger rule; default the one of ``[trigger] rule``.
+        ocp: an OCP; default built from ``cfg``.
+        timer: a clock for the ``timing_ms`` of decisions; default no timings.
+        t0_ns: the stamp of sample 0.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        rule: TriggerRule | None = None,
+        ocp: Ocp | None = None,
+        timer: Timer | None = None,
+        t0_ns: int = 0,
+    ) -> None:
+        self.cfg = cfg
+        self.ocp = ocp if ocp is not None else Ocp(cfg)
+        self.rule = rule if rule is not None else make_rule(cfg, self.ocp.radii, self.ocp.horizon)
+        self.timer = timer if timer is not None else _no_timer
+        self.t0_ns = t0_ns
+        self.dt_ns = round(cfg.model.dt * 1e9)
+        self.goal = np.asarray(cfg.goal.pose, dtype=np.float64)
+        self._plan: OcpSolution | None = None
+        self._choice: TriggerChoice | None = None
+        self._k_i = 0
+        self._next = 0
+
+    # ------------------------------------------------------------------ control
+    def set_goal(self, pose: State | FloatArray) -> None:
+        """A new goal; the next sample triggers."""
+        self.goal = np.asarray(pose, dtype=np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the plan (and the warm start): the next sample triggers."""
+        self._plan = None
+        self._choice = None
+        self.ocp.reset()
+
+    @property
+    def next_trigger(self) -> int:
+        """The sample at which the next measurement will be asked for."""
+        return self._next if self._plan is not None else -1
+
+    def predicted(self, k: int) -> State | None:
+        """The nominal prediction of the current plan at sample ``k``, if it covers ``k``."""
+        if self._plan is None:
+            return None
+        j = k - self._k_i
+        if not 0 <= j < self._plan.states.shape[0]:
+            return None
+        return State(*(float(v) for v in self._plan.states[j]))
+
+    # ------------------------------------------------------------------ the step
+    def step(self, k: int, measure: MeasureFn) -> Decision:
+        """Decide the command for sample ``k``; calls ``measure`` only at a trigger."""
+        t_start = self.timer()
+        stamp = self.t0_ns + k * self.dt_ns
+        plan = self._plan
+        if plan is not None and k < self._next and 0 <= k - self._k_i < plan.inputs.shape[0]:
+            j = k - self._k_i
+            return Decision(
+                k=k,
+                stamp_ns=stamp,
+                triggered=False,
+                x=State(*(float(v) for v in plan.states[j])),
+                command=Command(*(float(v) for v in plan.inputs[j])),
+                rule=self.rule.name,
+                timing_ms={"step": (self.timer() - t_start) * 1e3},
+            )
+        return self._trigger(k, stamp, measure, t_start)
+
+    def _fault(
+        self, k: int, stamp: int, reason: str, timing: dict[str, float], x: State | None
+    ) -> Decision:
+        self.reset()
+        self._next = k + 1
+        return Decision(
+            k=k,
+            stamp_ns=stamp,
+            triggered=True,
+            x=x,
+            command=ZERO_COMMAND,
+            rule=self.rule.name,
+            reason=reason,
+            timing_ms=timing,
+        )
+
+    def _trigger(self, k: int, stamp: int, measure: MeasureFn, t_start: float) -> Decision:
+        prior = self.predicted(k)
+        meas = measure(prior)
+        timing = {"vta": float(meas.vta_ms)}
+        if meas.state is None:
+            timing["step"] = (self.timer() - t_start) * 1e3
+            return self._fault(k, stamp, meas.reason or "target_lost", timing, None)
+        x = np.asarray(meas.state, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            return self._fault(k, stamp, "rejected: non-finite estimate", timing, None)
+        verify, candidate, void = self._verify_claim(k, x)
+        if self._plan is not None:
+            self.ocp.shift(k - self._k_i)
+        t_ocp = self.timer()
+        sol = self.ocp.solve(x, self.goal)
+        timing["ocp"] = (self.timer() - t_ocp) * 1e3
+        if candidate is not None and (not sol.success or sol.cost > candidate.cost):
+            # The shifted plan with a hold tail is feasible and no worse: keep it. This is what
+            # makes the claimed bound hold whatever the local solver returns.
+            sol = candidate
+            self.ocp.set_guess(candidate.inputs)
+        if not sol.success:
+            timing["step"] = (self.timer() - t_start) * 1e3
+            return self._fault(k, stamp, f"solver_failed: {sol.status}", timing, meas.state)
+        t_rule = self.timer()
+        choice = self.rule.choose(sol, self.goal)
+        timing["rule"] = (self.timer() - t_rule) * 1e3
+        self._plan, self._choice, self._k_i = sol, choice, k
+        self._next = k + choice.d
+        inequality = dict(choice.inequality)
+        if verify:
+            inequality["verify"] = verify
+        reason = void
+        if (
+            reason is None
+            and choice.guarantee == "none"
+            and choice.claim_bound is None
+            and self.rule.name == "self"
+        ):
+            reason = "no certified interval: d = 1"
+        timing["step"] = (self.timer() - t_start) * 1e3
+        return Decision(
+            k=k,
+            stamp_ns=stamp,
+            triggered=True,
+            x=meas.state,
+            command=Command(*(float(v) for v in sol.inputs[0])),
+            plan=tuple(Command(*(float(v) for v in row)) for row in sol.inputs),
+            d=choice.d,
+            rule=self.rule.name,
+            inequality=inequality,
+            solver=sol.status,
+            reason=reason,
+            cost=sol.cost,
+            timing_ms=timing,
+        )
+
+    def _verify_claim(
+        self, k: int, x: FloatArray
+    ) -> tuple[tuple[float, ...], OcpSolution | None, str | None]:
+        """Check the previous trigger's claim at the measured state; build its candidate.
+
+        Returns ``(values, candidate, void_reason)`` where ``values`` is
+        ``(residual, eps, J_candidate, bound, certified)`` (empty when no claim was made).
+        """
+        plan, choice = self._plan, self._choice
+        if plan is None or choice is None or choice.claim_bound is None or choice.claim_eps is None:
+            return (), None, None
+        m = k - self._k_i
+        if m != choice.d:
+            return (), None, "guarantee void: the trigger came off schedule"
+        residual = float(np.linalg.norm(x - plan.states[m]))
+        n = plan.inputs.shape[0]
+        cand_inputs = np.zeros_like(plan.inputs)
+        cand_inputs[: n - m] = plan.inputs[m:]
+        cost, g = self.ocp.evaluate(x, self.goal, cand_inputs)
+        feasible = bool(g.min() >= -FEASIBILITY_TOL) and math.isfinite(cost)
+        candidate = None
+        if feasible:
+            candidate = OcpSolution(
+                inputs=cand_inputs,
+                states=rollout(x, cand_inputs, self.ocp.dt),
+                cost=cost,
+                status="candidate",
+                success=True,
+                solver="shifted plan",
+                iterations=0,
+                max_violation=max(0.0, -float(g.min())),
+            )
+        bound = choice.claim_bound
+        certified = 1.0 if cost <= bound + 1e-9 * max(1.0, abs(bound)) and feasible else 0.0
+        values = (residual, choice.claim_eps, cost, bound, certified)
+        if residual > choice.claim_eps * (1.0 + 1e-9):
+            return (
+                values,
+                candidate,
+                (
+                    f"guarantee void: open-loop residual {residual:.4g} m exceeds the bound "
+                    f"{choice.claim_eps:.4g} m (disturbance above w_bar)"
+                ),
+            )
+        return values, candidate, None

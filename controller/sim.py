@@ -1,0 +1,162 @@
+"""Closed-loop simulation: the perturbed plant, a measurement source and the scheduler.
+
+The loop makes the same calls in the same order as replay and the live service:
+``decision = scheduler.step(k, measure)``, then the plant integrates ``decision.command``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.constraints import Geometry, visibility
+from controller.model import Plant
+from controller.records import Decision, Measurement, State
+from controller.scheduler import MeasureFn, Scheduler
+
+__all__ = ["RunResult", "SensorFactory", "run_metrics", "simulate"]
+
+FloatArray = NDArray[np.float64]
+
+SensorFactory = Callable[[Plant], MeasureFn]
+"""Builds the measurement function for a plant (state oracle by default, or vision)."""
+
+INPUT_TOL = 1e-9
+FOV_TOL = 1e-6
+"""A state counts as out of view when a margin is below -1 micrometre (solver tolerance)."""
+
+
+@dataclass(slots=True, kw_only=True)
+class RunResult:
+    """One closed-loop run: what happened and what it cost."""
+
+    rule: str
+    cfg: Config
+    decisions: list[Decision]
+    states: FloatArray  # true states x_0..x_K, shape (K + 1, 4)
+    commands: FloatArray  # applied commands, shape (K, 3)
+    wall_s: float
+    metrics: dict[str, object] = field(default_factory=dict)
+
+
+def oracle(plant: Plant) -> MeasureFn:
+    """Perfect state feedback: the true state of the plant (the paper's state-feedback case)."""
+
+    def measure(prior: State | None) -> Measurement:
+        del prior
+        return Measurement(state=State(*(float(v) for v in plant.x)))
+
+    return measure
+
+
+def simulate(
+    cfg: Config,
+    *,
+    sensor: SensorFactory | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    scheduler: Scheduler | None = None,
+) -> RunResult:
+    """Run ``[scenario] steps`` samples of the closed loop under ``cfg``'s trigger rule."""
+    plant = Plant.create(
+        np.asarray(cfg.start.pose, dtype=np.float64),
+        cfg.model.dt,
+        cfg.disturbance,
+        cfg.scenario.seed,
+    )
+    sched = scheduler if scheduler is not None else Scheduler(cfg, timer=time.perf_counter)
+    measure = (sensor or oracle)(plant)
+    steps = cfg.scenario.steps
+    states = np.empty((steps + 1, 4))
+    commands = np.empty((steps, 3))
+    states[0] = plant.x
+    decisions: list[Decision] = []
+    t0 = time.perf_counter()
+    for k in range(steps):
+        decision = sched.step(k, measure)
+        decisions.append(decision)
+        commands[k] = decision.command
+        states[k + 1] = plant.step(commands[k])
+        if progress is not None:
+            progress(k + 1, steps)
+    result = RunResult(
+        rule=sched.rule.name,
+        cfg=cfg,
+        decisions=decisions,
+        states=states,
+        commands=commands,
+        wall_s=time.perf_counter() - t0,
+    )
+    result.metrics = run_metrics(result)
+    return result
+
+
+def _stats(values: list[float]) -> dict[str, float] | None:
+    if not values:
+        return None
+    arr = np.asarray(values)
+    return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99))}
+
+
+def run_metrics(run: RunResult) -> dict[str, object]:
+    """The numbers DESIGN.md's ``sim --json`` promises, plus the rule's audit counts."""
+    cfg = run.cfg
+    goal = np.asarray(cfg.goal.pose)
+    geo = Geometry.from_config(cfg)
+    q = np.asarray(cfg.cost.q)
+    r = np.asarray(cfg.cost.r)
+    err = run.states[:-1] - goal
+    cost = float(np.sum(err**2 * q) + np.sum(run.commands**2 * r))
+    margins = np.array([min(float(g) for g in visibility(x, geo)) for x in run.states])
+    bound = np.array([cfg.limits.u_max, cfg.limits.w_max, cfg.limits.r_max])
+    input_viol = int(np.sum(np.any(np.abs(run.commands) > bound + INPUT_TOL, axis=1)))
+    final = run.states[-1] - goal
+    trig = [d for d in run.decisions if d.triggered]
+    ocp_ms = [d.timing_ms["ocp"] for d in trig if "ocp" in d.timing_ms]
+    per_trigger = [
+        d.timing_ms.get("vta", 0.0) + d.timing_ms.get("ocp", 0.0) + d.timing_ms.get("rule", 0.0)
+        for d in trig
+    ]
+    claims = [d for d in trig if "verify" in d.inequality]
+    void = [d for d in trig if d.reason is not None and d.reason.startswith("guarantee void")]
+    certified = [d for d in claims if d.inequality["verify"][4] == 1.0]
+    not_certified = [
+        d.k
+        for d in claims
+        if d.inequality["verify"][4] != 1.0 and not (d.reason or "").startswith("guarantee void")
+    ]
+    faults = [
+        d
+        for d in run.decisions
+        if d.reason is not None and not d.reason.startswith(("guarantee", "no certified"))
+    ]
+    return {
+        "rule": run.rule,
+        "steps": len(run.decisions),
+        "triggers": len(trig),
+        "final_error": float(np.linalg.norm(final[:3])),
+        "final_yaw_error_rad": float(abs(final[3])),
+        "final_state": [float(v) for v in run.states[-1]],
+        "cost": cost,
+        "fov_violations": int(np.sum(margins[1:] < -FOV_TOL)),
+        "input_violations": input_viol,
+        "min_fov_margin": float(margins.min()),
+        "ocp_ms": _stats(ocp_ms),
+        "ms_per_trigger": _stats(per_trigger),
+        "vta_ms": None,
+        "pose_rmse_m": None,
+        "yaw_rmse_rad": None,
+        "claims": len(claims),
+        "claims_certified": len(certified),
+        "claims_void": len(void),
+        "claims_failed_at": not_certified,
+        "faults": len(faults),
+        "fallbacks": sum(1 for d in trig if d.solver == "fallback_ipopt"),
+        "wall_s": run.wall_s,
+        "final_cost_to_go": next((d.cost for d in reversed(trig) if d.cost is not None), math.nan),
+    }

@@ -1,0 +1,278 @@
+"""Trigger rules: given the solution at a trigger ``k_i``, choose the next interval ``d_i``.
+
+``classic`` re-plans every sample, ``periodic`` every ``period`` samples, ``paper`` evaluates
+eq. 20 exactly as printed (to show how it behaves), and ``self`` is this project's rule, whose
+derivation is in ``docs/triggering.md``. In short, for a candidate interval ``m``:
+
+* Open-loop error (Lemma 2, with the accumulated error kept and a Lipschitz constant along the
+  plan, ``L_l = 1 + |u_l| dt``): ``||x(k+j) - x^(j)|| <= eps_j``, ``eps_(j+1) = L_j eps_j + w_bar``.
+* Candidate at ``k + m``: the rest of the plan, then ``m`` zero inputs (hold still: under eq. 3
+  a zero input is an equilibrium, so no terminal controller is assumed). Its states deviate
+  from the plan by ``rho_j = eps_m prod_(l=m)^(j-1) L_l``.
+* Its cost is bounded, exactly for quadratic costs, by
+  ``B(m) = J* - L_Q(m) + T(m) + D(m)``, with ``L_Q(m) = sum_(j<m) F(x^_j, V_j)`` (the stage
+  cost itself, i.e. the ``||x||^2`` form), the hold tail ``T(m) = m e_N' Q e_N`` and the
+  deviation terms ``D(m) = sum (2 ||Q e_j|| rho_j + lambda_max(Q) rho_j^2) + ...``.
+* Accept ``m`` when every open-loop state is inside the visible set for any admissible
+  disturbance, the candidate meets the tightened constraints of its new indices, and either
+  ``T(m) + D(m) <= sigma L_Q(m)`` (the value decreases by at least ``(1 - sigma) L_Q(m)``) or
+  ``B(m) <= c`` (the state stays in the settle set ``{J <= c}``, the ultimate bound that any
+  disturbed MPC can only promise).
+
+The claim ``J*(k+m) <= B(m)`` is checked at the next trigger by the scheduler; it is void, and
+recorded as such, when the measured residual exceeds ``eps_m``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.constraints import Geometry, paper_constants, visibility, visibility_bound
+from controller.ocp import OcpSolution
+
+__all__ = [
+    "ClassicRule",
+    "PaperRule",
+    "PeriodicRule",
+    "SelfRule",
+    "TriggerChoice",
+    "TriggerRule",
+    "make_rule",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TriggerChoice:
+    """A rule's choice at a trigger.
+
+    Attributes:
+        d: samples until the next trigger (``1 <= d <= N``).
+        inequality: the rule's values per candidate ``d = 1..d_max`` (and scalars as 1-tuples).
+        claim_bound: the bound ``B(d)`` on ``J*`` at the next trigger, if the rule claims one.
+        claim_eps: the open-loop error bound ``eps_d`` that the claim assumes.
+        guarantee: ``"decrease"``, ``"settle"`` or ``"none"`` (no sound interval found, d = 1).
+    """
+
+    d: int
+    inequality: dict[str, tuple[float, ...]] = field(default_factory=dict)
+    claim_bound: float | None = None
+    claim_eps: float | None = None
+    guarantee: str = "none"
+
+
+class TriggerRule(Protocol):
+    """What the scheduler needs of a rule."""
+
+    @property
+    def name(self) -> str:
+        """The rule's name as in ``[trigger] rule``."""
+        ...
+
+    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+        """The next interval for the solution ``sol`` computed at a trigger."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class ClassicRule:
+    """Re-plan at every sample (classic N-MPC)."""
+
+    name: str = "classic"
+
+    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+        """Always ``d = 1``."""
+        del sol, goal
+        return TriggerChoice(d=1)
+
+
+@dataclass(frozen=True, slots=True)
+class PeriodicRule:
+    """Re-plan every ``period`` samples, whatever the state."""
+
+    period: int
+    name: str = "periodic"
+
+    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+        """``d = min(period, N)``."""
+        del goal
+        return TriggerChoice(d=min(self.period, sol.inputs.shape[0]))
+
+
+@dataclass(frozen=True, slots=True)
+class PaperRule:
+    """Eq. 20 exactly as printed, with the paper's constants (Lemma 1, eq. 13, Assumption 3).
+
+    ``lhs(d) = (L_E L_f^(N-d) + L_F sum_(i=0)^(N-d-1) L_f^i) w_bar`` and
+    ``rhs(d) = sigma sum_(i<d) min(q, r) ||x^(k+i|k)||``; the next trigger is the first ``d`` in
+    ``1..N-1`` that violates ``lhs <= rhs`` (``N - 1`` when none does), as Section 3.3 says.
+    """
+
+    l_f: float
+    l_F: float
+    l_E: float
+    q_min: float
+    w_bar: float
+    sigma: float
+    name: str = "paper"
+
+    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+        """The first violating ``d``; records ``lhs`` and ``rhs`` for every ``d``."""
+        n = sol.inputs.shape[0]
+        norms = np.linalg.norm(sol.states - goal[None, :], axis=1)
+        lhs: list[float] = []
+        rhs: list[float] = []
+        for d in range(1, n):
+            geometric = sum(self.l_f**i for i in range(n - d))
+            lhs.append((self.l_E * self.l_f ** (n - d) + self.l_F * geometric) * self.w_bar)
+            rhs.append(self.sigma * self.q_min * float(norms[:d].sum()))
+        violated = [d for d, (a, b) in enumerate(zip(lhs, rhs, strict=True), start=1) if a > b]
+        d = violated[0] if violated else n - 1
+        return TriggerChoice(d=max(d, 1), inequality={"lhs": tuple(lhs), "rhs": tuple(rhs)})
+
+
+@dataclass(frozen=True, slots=True)
+class SelfRule:
+    """The project's sound self-triggering rule (see the module docstring)."""
+
+    geometry: Geometry
+    q: FloatArray
+    r: FloatArray
+    p: FloatArray
+    radii: FloatArray
+    w_bar: float
+    sigma: float
+    dt: float
+    d_max: int
+    settle_cost: float
+    name: str = "self"
+
+    def open_loop_errors(self, inputs: FloatArray, m: int) -> FloatArray:
+        """``eps_0..eps_m``: the bound on ``||x(k+j) - x^(j)||`` after ``j`` open-loop steps."""
+        eps = np.zeros(m + 1)
+        for j in range(m):
+            eps[j + 1] = (1.0 + abs(float(inputs[j, 0])) * self.dt) * eps[j] + self.w_bar
+        return eps
+
+    def _margin(self, x: FloatArray, radius: float) -> float:
+        """``min_i g_i(x) - L_i(x, radius) radius``: >= 0 iff the whole ball is visible."""
+        g = visibility(x, self.geometry)
+        lip = visibility_bound(x, self.geometry, radius)
+        return min(float(gi - li * radius) for gi, li in zip(g, lip, strict=True))
+
+    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+        """The largest sound ``m``; records every candidate's inequality values."""
+        inputs, states = sol.inputs, sol.states
+        n = inputs.shape[0]
+        d_max = min(self.d_max if self.d_max > 0 else n - 1, n)
+        e = states - goal[None, :]
+        stage = np.einsum("ji,ik,jk->j", e[:n], self.q, e[:n]) + np.einsum(
+            "ji,ik,jk->j", inputs, self.r, inputs
+        )
+        q_norm = np.linalg.norm(e @ self.q, axis=1)
+        lam_q = float(np.max(np.diag(self.q)))
+        lam_p = float(np.max(np.diag(self.p)))
+        e_n = e[n]
+        tail_stage = float(e_n @ self.q @ e_n)
+        p_norm = float(np.linalg.norm(self.p @ e_n))
+        j_star = float(stage.sum() + e_n @ self.p @ e_n)
+        gains = 1.0 + np.abs(inputs[:, 0]) * self.dt
+        eps_all = self.open_loop_errors(inputs, d_max)
+        open_margin = [self._margin(states[j], float(eps_all[j])) for j in range(1, d_max + 1)]
+        lhs: list[float] = []
+        rhs: list[float] = []
+        bound: list[float] = []
+        safe: list[float] = []
+        accepted: list[tuple[int, str]] = []
+        for m in range(1, d_max + 1):
+            rho = np.zeros(n + 1)
+            rho[m] = eps_all[m]
+            for j in range(m, n):
+                rho[j + 1] = gains[j] * rho[j]
+            dev = float(np.sum(2.0 * q_norm[m:n] * rho[m:n] + lam_q * rho[m:n] ** 2))
+            dev += m * (2.0 * q_norm[n] * rho[n] + lam_q * rho[n] ** 2)
+            dev += 2.0 * p_norm * rho[n] + lam_p * rho[n] ** 2
+            tail = m * tail_stage
+            l_q = float(stage[:m].sum())
+            b = j_star - l_q + tail + dev
+            # Safety: the open-loop states for any admissible disturbance, and the candidate's
+            # states against the tightened sets of their new indices (the hold tail sits at the
+            # last, most tightened index).
+            ok = min(open_margin[:m]) >= 0.0
+            for j in range(m + 1, n + 1):
+                if not ok:
+                    break
+                radius = float(self.radii[j - m] + rho[j])
+                ok = self._margin(states[j], radius) >= 0.0
+            if ok:
+                ok = self._margin(states[n], float(self.radii[n] + rho[n])) >= 0.0
+            lhs.append(tail + dev)
+            rhs.append(self.sigma * l_q)
+            bound.append(b)
+            safe.append(1.0 if ok else 0.0)
+            if ok and tail + dev <= self.sigma * l_q:
+                accepted.append((m, "decrease"))
+            elif ok and b <= self.settle_cost:
+                accepted.append((m, "settle"))
+        inequality = {
+            "lhs": tuple(lhs),
+            "rhs": tuple(rhs),
+            "bound": tuple(bound),
+            "safe": tuple(safe),
+            "eps": tuple(float(v) for v in eps_all[1:]),
+            "settle_cost": (self.settle_cost,),
+            "j_star": (j_star,),
+        }
+        if not accepted:
+            return TriggerChoice(d=1, inequality=inequality, guarantee="none")
+        d, why = accepted[-1]
+        return TriggerChoice(
+            d=d,
+            inequality=inequality,
+            claim_bound=bound[d - 1],
+            claim_eps=float(eps_all[d]),
+            guarantee=why,
+        )
+
+
+def make_rule(cfg: Config, radii: FloatArray, horizon: int) -> TriggerRule:
+    """The rule named by ``[trigger] rule``, with its constants from the configuration."""
+    trig = cfg.trigger
+    if trig.rule == "classic":
+        return ClassicRule()
+    if trig.rule == "periodic":
+        return PeriodicRule(period=trig.period)
+    if trig.rule == "paper":
+        const = paper_constants(cfg)
+        return PaperRule(
+            l_f=const.l_f_paper,
+            l_F=const.l_F_paper,
+            l_E=const.l_E_paper,
+            q_min=const.q_min,
+            w_bar=trig.w_bar,
+            sigma=trig.sigma,
+        )
+    q = np.diag(cfg.cost.q)
+    p = np.diag(cfg.cost.p)
+    settle = trig.settle_radius**2 * (
+        horizon * float(np.max(cfg.cost.q)) + float(np.max(cfg.cost.p))
+    )
+    return SelfRule(
+        geometry=Geometry.from_config(cfg),
+        q=q,
+        r=np.diag(cfg.cost.r),
+        p=p,
+        radii=radii,
+        w_bar=trig.w_bar,
+        sigma=trig.sigma,
+        dt=cfg.model.dt,
+        d_max=trig.d_max if trig.d_max > 0 else horizon - 1,
+        settle_cost=settle if math.isfinite(settle) else 0.0,
+    )
