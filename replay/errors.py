@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["BagError", "GoldenMismatch", "ReplayError"]
+__all__ = ["BagError", "DecisionLogError", "GoldenMismatch", "OutputError", "ReplayError"]
 
 
 class ReplayError(Exception):
@@ -13,5 +13,13 @@ class BagError(ReplayError, ValueError):
     """A bag is missing, corrupt, truncated or has no usable image topic; the message names it."""
 
 
-class GoldenMismatch(ReplayError):
+class GoldenMismatch(ReplayError):  # noqa: N818 - public name, kept as the skeleton gave it
     """Replayed decisions differ from the golden file."""
+
+
+class DecisionLogError(ReplayError, ValueError):
+    """A decision log or golden file is missing or malformed; the message names file and line."""
+
+
+class OutputError(ReplayError, ValueError):
+    """An output (bag, log, golden) cannot be written where asked; the message names the path."""
