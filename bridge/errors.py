@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["BridgeError", "LinkError", "SigningError"]
+__all__ = ["AckError", "BridgeError", "LinkError", "SigningError"]
 
 
 class BridgeError(Exception):
@@ -15,3 +15,10 @@ class LinkError(BridgeError, ConnectionError):
 
 class SigningError(BridgeError, ValueError):
     """A MAVLink signing key file is missing, malformed or not mode 0600."""
+
+
+class AckError(LinkError):
+    """The vehicle refused a MAVLink command, or sent no ``COMMAND_ACK`` in time.
+
+    The message names the command, the vehicle and the result (``MAV_RESULT_DENIED`` ...).
+    """

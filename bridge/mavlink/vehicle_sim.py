@@ -1,0 +1,424 @@
+"""A simulated ArduSub vehicle: the autopilot side of the MAVLink link, over the perturbed plant.
+
+:class:`VehicleSim` is the pure core (no I/O, no clock): ArduSub's arming and custom modes,
+the setpoints it takes, and a setpoint follower over :class:`controller.model.Plant`.
+:class:`VehicleSimServer` puts it on a MAVLink link and runs it in wall-clock time. Camera
+frames over Zenoh are added on top of :attr:`VehicleSim.state` by the frame publisher.
+
+How it follows setpoints: not ideally. ArduSub's own simulator, given body-frame velocity
+setpoints in GUIDED, settles at about 75-80 % of the commanded speed and gets there over
+seconds. The follower is a first-order lag to ``sim_gain`` times the setpoint, with time
+constant ``sim_tau_s``, integrated exactly over each physics step of length ``h``::
+
+    v <- v + (1 - exp(-h / tau)) (gain * setpoint - v)
+
+applied alike to surge ``u``, heave ``w`` and yaw rate ``r``; ``v`` then drives the plant
+(eq. 3 with sway and current). What it accepts, as ArduSub does:
+
+- ``COMMAND_LONG`` ``MAV_CMD_COMPONENT_ARM_DISARM`` and ``MAV_CMD_DO_SET_MODE`` (custom mode
+  flag, ArduSub mode number), each answered by ``COMMAND_ACK`` (other commands:
+  ``MAV_RESULT_UNSUPPORTED``; an unknown mode: ``MAV_RESULT_FAILED``);
+- ``SET_POSITION_TARGET_LOCAL_NED`` only in GUIDED, in ``MAV_FRAME_BODY_NED``,
+  ``MAV_FRAME_BODY_OFFSET_NED`` or ``MAV_FRAME_BODY_FRD``, with position and acceleration
+  ignored and velocity used (``vx -> u``, ``vz -> w``; ``vy`` is dropped: the plant has no sway
+  actuator), and the yaw rate when its bit is clear (else ``r = 0``; yaw targets are not
+  modelled);
+- ``MANUAL_CONTROL`` in the pilot modes (MANUAL, STABILIZE, ACRO, ALT_HOLD, POSHOLD), mapped
+  back to velocities with the adapter's stick gains.
+
+A setpoint older than ``sim_setpoint_timeout_s`` (3 s, ArduSub's ``GUIDED_POSVEL_TIMEOUT_MS``
+and pilot-input timeout) is zero; so is every setpoint while disarmed, and a mode change
+clears it. It publishes ``HEARTBEAT`` (``MAV_TYPE_SUBMARINE``, ``MAV_AUTOPILOT_ARDUPILOTMEGA``,
+custom mode and armed flag) at 1 Hz, and ``ATTITUDE`` and ``LOCAL_POSITION_NED`` (the target
+frame taken as the local frame) at ``telemetry_hz``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bridge.mavlink.link import ARDUSUB_MODES, LinkCounters, MavlinkLink, Periodic, mavlink2
+from bridge.mavlink.link import mode_name as _mode_name
+from controller.config import Config, MavlinkConfig
+from controller.model import Plant
+from controller.records import ZERO_COMMAND, Command, State
+
+__all__ = ["SimSnapshot", "VehicleSim", "VehicleSimServer"]
+
+_PILOT_MODES = frozenset(
+    ARDUSUB_MODES[m] for m in ("MANUAL", "STABILIZE", "ACRO", "ALT_HOLD", "POSHOLD")
+)
+_GUIDED_FLAG_MODES = frozenset(ARDUSUB_MODES[m] for m in ("AUTO", "GUIDED", "CIRCLE", "POSHOLD"))
+_BODY_FRAMES = frozenset(
+    (
+        mavlink2.MAV_FRAME_BODY_NED,
+        mavlink2.MAV_FRAME_BODY_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+    )
+)
+_POS_IGNORE = 0x007
+_VEL_IGNORE = 0x038
+_ACC_IGNORE = 0x1C0
+_YAW_RATE_IGNORE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimSnapshot:
+    """The simulated vehicle at one instant.
+
+    Attributes:
+        time_s: simulated time since start.
+        state: the true pose in the target frame ``[chi, y, z, psi]``.
+        velocity: ``d(chi, y, z)/dt`` over the last physics step, disturbance included (m/s).
+        body_velocity: the follower's ``(u, w, r)``.
+        setpoint: the setpoint it follows now (zero when disarmed or timed out).
+        armed: the armed flag.
+        mode: ArduSub's name of the current mode.
+    """
+
+    time_s: float
+    state: State
+    velocity: tuple[float, float, float]
+    body_velocity: Command
+    setpoint: Command
+    armed: bool
+    mode: str
+
+
+class VehicleSim:
+    """ArduSub's modes and setpoints over the perturbed plant; advanced by :meth:`step`.
+
+    Args:
+        config: the whole config: ``[start]`` pose, ``[disturbance]``, ``[scenario] seed``,
+            and the ``sim_*`` and ``manual_*`` keys of ``[mavlink]``.
+        physics_dt: the plant's integration step (s).
+        x0: a start pose that overrides ``[start] pose``.
+        seed: a seed that overrides ``[scenario] seed``.
+
+    Raises:
+        ValueError: when ``physics_dt`` is not a positive number or ``x0`` is not 4 numbers.
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        physics_dt: float = 0.02,
+        x0: Sequence[float] | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if not (math.isfinite(physics_dt) and physics_dt > 0):
+            raise ValueError(f"physics_dt must be a positive number, got {physics_dt!r}")
+        start = np.asarray(config.start.pose if x0 is None else x0, dtype=np.float64)
+        if start.shape != (4,) or not np.all(np.isfinite(start)):
+            raise ValueError(f"x0 must be 4 finite numbers, got {list(start)!r}")
+        self.cfg: MavlinkConfig = config.mavlink
+        self.physics_dt = physics_dt
+        self._plant = Plant.create(
+            start, physics_dt, config.disturbance, config.scenario.seed if seed is None else seed
+        )
+        self._time = 0.0
+        self._pending = 0.0
+        self._armed = False
+        self._mode = ARDUSUB_MODES["MANUAL"]  # ArduSub boots in MANUAL
+        self._cmd = ZERO_COMMAND
+        self._cmd_time = -math.inf
+        self._vel = np.zeros(3)
+        self._rate = np.zeros(3)
+
+    # -- what the autopilot is told -----------------------------------------------------------
+
+    def arm(self, armed: bool) -> bool:
+        """Arm or disarm; returns whether it was accepted (always, here)."""
+        self._armed = armed
+        if not armed:
+            self._clear()
+        return True
+
+    def set_mode(self, custom_mode: int) -> bool:
+        """Switch to an ArduSub custom mode; False (and no change) for an unknown number."""
+        if custom_mode not in ARDUSUB_MODES.values():
+            return False
+        if custom_mode != self._mode:
+            self._clear()
+        self._mode = custom_mode
+        return True
+
+    def set_velocity(self, cmd: Command) -> bool:
+        """A GUIDED body-frame velocity setpoint; False (ignored) in any other mode."""
+        if self._mode != ARDUSUB_MODES["GUIDED"] or not all(math.isfinite(v) for v in cmd):
+            return False
+        self._cmd = Command(float(cmd.u), float(cmd.w), float(cmd.r))
+        self._cmd_time = self._time
+        return True
+
+    def set_manual(self, x: int, z: int, r: int) -> bool:
+        """``MANUAL_CONTROL`` sticks, mapped back to velocities; False outside pilot modes."""
+        if self._mode not in _PILOT_MODES:
+            return False
+        cfg = self.cfg
+        self._cmd = Command(
+            x / cfg.manual_x_per_mps, (500 - z) / cfg.manual_z_per_mps, r / cfg.manual_r_per_rad_s
+        )
+        self._cmd_time = self._time
+        return True
+
+    def _clear(self) -> None:
+        self._cmd = ZERO_COMMAND
+        self._cmd_time = -math.inf
+
+    # -- time ---------------------------------------------------------------------------------
+
+    @property
+    def setpoint(self) -> Command:
+        """The setpoint followed now: zero when disarmed or older than the timeout."""
+        if not self._armed or self._time - self._cmd_time > self.cfg.sim_setpoint_timeout_s:
+            return ZERO_COMMAND
+        return self._cmd
+
+    def step(self, dt: float) -> State:
+        """Advance by ``dt`` seconds (whole physics steps; the remainder carries over).
+
+        Raises:
+            ValueError: for a negative or non-finite ``dt``.
+        """
+        if not (math.isfinite(dt) and dt >= 0):
+            raise ValueError(f"dt must be a non-negative number, got {dt!r}")
+        h = self.physics_dt
+        self._pending += dt
+        n = int(self._pending / h + 1e-9)
+        self._pending = max(self._pending - n * h, 0.0)
+        tau, gain = self.cfg.sim_tau_s, self.cfg.sim_gain
+        alpha = 1.0 - math.exp(-h / tau) if tau > 0 else 1.0
+        for _ in range(n):
+            target = np.asarray(self.setpoint, dtype=np.float64) * gain
+            self._vel = self._vel + alpha * (target - self._vel)
+            before = self._plant.x.copy()
+            after = self._plant.step(self._vel)
+            self._rate = (after[:3] - before[:3]) / h
+            self._time += h
+        return self.state
+
+    @property
+    def state(self) -> State:
+        """The true pose in the target frame."""
+        x = self._plant.x
+        return State(float(x[0]), float(x[1]), float(x[2]), float(x[3]))
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since start."""
+        return self._time
+
+    @property
+    def armed(self) -> bool:
+        """The armed flag."""
+        return self._armed
+
+    @property
+    def custom_mode(self) -> int:
+        """ArduSub's number of the current mode."""
+        return self._mode
+
+    def snapshot(self) -> SimSnapshot:
+        """Everything at this instant, as one immutable record."""
+        v = self._vel
+        return SimSnapshot(
+            time_s=self._time,
+            state=self.state,
+            velocity=(float(self._rate[0]), float(self._rate[1]), float(self._rate[2])),
+            body_velocity=Command(float(v[0]), float(v[1]), float(v[2])),
+            setpoint=self.setpoint,
+            armed=self._armed,
+            mode=_mode_name(self._mode),
+        )
+
+
+class VehicleSimServer:
+    """Runs a :class:`VehicleSim` in wall-clock time behind a MAVLink link, as ArduSub does.
+
+    Args:
+        sim: the simulated vehicle.
+        cfg: the ``[mavlink]`` section: the vehicle speaks as ``target_system`` /
+            ``target_component``.
+        url: the connection string (default ``cfg.sim_url``).
+        signing_key: a 32-byte secret; with it, packets are signed and unsigned ones dropped.
+        telemetry_hz: the rate of ``ATTITUDE`` and ``LOCAL_POSITION_NED``.
+    """
+
+    def __init__(
+        self,
+        sim: VehicleSim,
+        cfg: MavlinkConfig,
+        *,
+        url: str | None = None,
+        signing_key: bytes | None = None,
+        telemetry_hz: float = 10.0,
+    ) -> None:
+        self.sim = sim
+        self.cfg = cfg
+        self.url = url or cfg.sim_url
+        self._key = signing_key
+        self._telemetry_period = 1.0 / telemetry_hz
+        self._lock = threading.Lock()
+        self._link: MavlinkLink | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._last_counters = LinkCounters()
+
+    def open(self) -> None:
+        """Open the link (idempotent).
+
+        Raises:
+            LinkError: naming the URL when it cannot be opened.
+        """
+        with self._lock:
+            if self._link is None:
+                self._link = MavlinkLink(
+                    self.url,
+                    source_system=self.cfg.target_system,
+                    source_component=self.cfg.target_component,
+                    signing_key=self._key,
+                )
+
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> None:
+        """Serve until ``stop`` is set or ``duration_s`` has passed (blocking)."""
+        self.open()
+        stop = stop if stop is not None else self._stop
+        start = last = time.monotonic()
+        heartbeat = Periodic(1.0, start)
+        telemetry = Periodic(self._telemetry_period, start)
+        wait = min(self.sim.physics_dt, self._telemetry_period)
+        while not stop.is_set():
+            link = self._link
+            if link is None:
+                return
+            link.wait_readable(wait)
+            now = time.monotonic()
+            if duration_s is not None and now - start >= duration_s:
+                return
+            with self._lock:
+                for msg in link.receive():
+                    self._handle(link, msg)
+                self.sim.step(now - last)
+                last = now
+                if heartbeat.due(now):
+                    link.send(self._heartbeat(link))
+                if telemetry.due(now):
+                    self._send_telemetry(link)
+
+    def start(self) -> None:
+        """Run :meth:`run` in a background thread until :meth:`close`."""
+        self.open()
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self.run, name="vehicle-sim", daemon=True)
+            self._thread.start()
+
+    def close(self) -> None:
+        """Stop the thread and close the link."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        with self._lock:
+            if self._link is not None:
+                self._last_counters = self._link.counters()
+                self._link.close()
+                self._link = None
+
+    def snapshot(self) -> SimSnapshot:
+        """The simulated vehicle now (thread-safe)."""
+        with self._lock:
+            return self.sim.snapshot()
+
+    def counters(self) -> LinkCounters:
+        """What the link received and refused (kept after :meth:`close`)."""
+        with self._lock:
+            return self._last_counters if self._link is None else self._link.counters()
+
+    # -- the autopilot's side of the protocol -------------------------------------------------
+
+    def _boot_ms(self) -> int:
+        return int(self.sim.time_s * 1000.0) & 0xFFFFFFFF
+
+    def _heartbeat(self, link: MavlinkLink) -> Any:
+        mode = self.sim.custom_mode
+        base = (
+            mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+            | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+        )
+        if mode in _GUIDED_FLAG_MODES:
+            base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.sim.armed:
+            base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink2.MAV_STATE_ACTIVE if self.sim.armed else mavlink2.MAV_STATE_STANDBY
+        return link.mav.heartbeat_encode(
+            mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, base, mode, status, 3
+        )
+
+    def _send_telemetry(self, link: MavlinkLink) -> None:
+        snap = self.sim.snapshot()
+        chi, y, z, psi = snap.state
+        yaw = math.atan2(math.sin(psi), math.cos(psi))
+        boot = self._boot_ms()
+        link.send(link.mav.attitude_encode(boot, 0.0, 0.0, yaw, 0.0, 0.0, snap.body_velocity.r))
+        vx, vy, vz = snap.velocity
+        link.send(link.mav.local_position_ned_encode(boot, chi, y, z, vx, vy, vz))
+
+    def _handle(self, link: MavlinkLink, msg: Any) -> None:
+        own = self.cfg.target_system
+        kind = msg.get_type()
+        if kind == "COMMAND_LONG":
+            if msg.target_system != own or msg.target_component not in (
+                0,
+                self.cfg.target_component,
+            ):
+                link.count("ignored")
+                return
+            result = self._command(int(msg.command), msg.param1, msg.param2)
+            link.send(
+                link.mav.command_ack_encode(
+                    msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+            )
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if msg.target_system != own or not self._velocity_setpoint(msg):
+                link.count("ignored")
+        elif kind == "MANUAL_CONTROL" and (
+            msg.target != own or not self.sim.set_manual(int(msg.x), int(msg.z), int(msg.r))
+        ):
+            link.count("ignored")
+
+    def _command(self, command: int, param1: float, param2: float) -> int:
+        if command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            if param1 not in (0.0, 1.0):
+                return int(mavlink2.MAV_RESULT_DENIED)
+            self.sim.arm(param1 == 1.0)
+            return int(mavlink2.MAV_RESULT_ACCEPTED)
+        if command == mavlink2.MAV_CMD_DO_SET_MODE:
+            custom = int(param2)
+            flagged = int(param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if not flagged or custom != param2 or not self.sim.set_mode(custom):
+                return int(mavlink2.MAV_RESULT_FAILED)
+            return int(mavlink2.MAV_RESULT_ACCEPTED)
+        return int(mavlink2.MAV_RESULT_UNSUPPORTED)
+
+    def _velocity_setpoint(self, msg: Any) -> bool:
+        mask = int(msg.type_mask)
+        if msg.coordinate_frame not in _BODY_FRAMES:
+            return False
+        # ArduSub's test: any bit of a group set means the whole group is ignored.
+        velocity_only = mask & _POS_IGNORE and not mask & _VEL_IGNORE and mask & _ACC_IGNORE
+        if not velocity_only:
+            return False
+        r = 0.0 if mask & _YAW_RATE_IGNORE else float(msg.yaw_rate)
+        return self.sim.set_velocity(Command(float(msg.vx), float(msg.vz), r))
