@@ -2,7 +2,16 @@
 
 from __future__ import annotations
 
-__all__ = ["AckError", "BridgeError", "LinkError", "SigningError"]
+__all__ = [
+    "AckError",
+    "BridgeError",
+    "CommandError",
+    "FrameError",
+    "LinkError",
+    "PayloadError",
+    "RecorderError",
+    "SigningError",
+]
 
 
 class BridgeError(Exception):
@@ -15,6 +24,22 @@ class LinkError(BridgeError, ConnectionError):
 
 class SigningError(BridgeError, ValueError):
     """A MAVLink signing key file is missing, malformed or not mode 0600."""
+
+
+class PayloadError(BridgeError, ValueError):
+    """A message on the wire is not what its key promises; the message says what is wrong."""
+
+
+class CommandError(PayloadError):
+    """A ``servo/command`` payload was rejected; the message is the reason to publish."""
+
+
+class FrameError(PayloadError):
+    """A camera frame payload (CDR ``CompressedImage``) is malformed."""
+
+
+class RecorderError(BridgeError, OSError):
+    """The flight recorder cannot create, write or read a file; the message names it."""
 
 
 class AckError(LinkError):
