@@ -224,8 +224,9 @@ class TriggerConfig:
     derived as ``(sway_max + current_speed) * dt``. ``epsilon0`` is the radius of the paper's
     set E (Assumption 1), used only by the ``paper`` rule's constant ``L_E``; when left out it is
     the norm of the start error. ``d_max`` caps the interval (0: horizon - 1).
-    ``settle_radius`` (m) sets the settle set ``{J <= c}`` of the ``self`` rule,
-    ``c = settle_radius^2 (N max(q) + max(p))``: inside it the rule only promises to stay.
+    With ``adapt_w`` the ``self`` rule's cost certificate uses ``w_safety`` times the largest
+    per-sample residual of the last ``w_window`` triggers (never more than ``w_bar``); its
+    safety tube always uses ``w_bar``.
     """
 
     rule: str = "self"
@@ -234,7 +235,9 @@ class TriggerConfig:
     w_bar: float = 0.0075
     epsilon0: float = 1.0
     d_max: int = 0
-    settle_radius: float = 0.02
+    adapt_w: bool = True
+    w_safety: float = 2.0
+    w_window: int = 10
 
     def __post_init__(self) -> None:
         if self.rule not in TRIGGER_RULES:
@@ -245,7 +248,10 @@ class TriggerConfig:
             raise _err("trigger", "period", f"must be at least 1, got {self.period}")
         _non_negative("trigger", "w_bar", self.w_bar)
         _positive("trigger", "epsilon0", self.epsilon0)
-        _non_negative("trigger", "settle_radius", self.settle_radius)
+        if self.w_safety < 1.0:
+            raise _err("trigger", "w_safety", f"must be >= 1, got {self.w_safety}")
+        if self.w_window < 1:
+            raise _err("trigger", "w_window", f"must be >= 1, got {self.w_window}")
         if self.d_max < 0:
             raise _err("trigger", "d_max", f"must be >= 0 (0: horizon - 1), got {self.d_max}")
 
@@ -257,8 +263,10 @@ class VisionConfig:
     ``effects`` switches the synthetic camera's underwater effects (colour attenuation, haze,
     blur, uneven light, noise); ``turbidity`` scales attenuation, haze and blur (1 = coastal
     water); ``noise_sigma`` is the sensor noise in digital numbers; ``jpeg_quality`` is the
-    quality of the rendered JPEG frames. An estimate is rejected when its corner reprojection
-    error exceeds ``max_reprojection_px`` or it lies more than ``max_jump_m`` from the prior.
+    quality of the rendered JPEG frames. ``pose_model`` is ``"level"`` (fit ``[chi, y, z, psi]``
+    with roll and pitch zero, as the vehicle model has them) or ``"full"`` (OpenCV's 6-DOF pose,
+    projected). An estimate is rejected when its corner reprojection error exceeds
+    ``max_reprojection_px`` or it lies more than ``max_jump_m`` from the prior.
     """
 
     effects: bool = True
@@ -268,6 +276,7 @@ class VisionConfig:
     turbidity: float = 1.0
     noise_sigma: float = 3.0
     jpeg_quality: int = 90
+    pose_model: str = "level"
 
     def __post_init__(self) -> None:
         _positive("vision", "max_jump_m", self.max_jump_m)
@@ -278,6 +287,10 @@ class VisionConfig:
             raise _err("vision", "noise_sigma", f"must be in [0, 50], got {self.noise_sigma}")
         if not 1 <= self.jpeg_quality <= 100:
             raise _err("vision", "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
+        if self.pose_model not in ("level", "full"):
+            raise _err(
+                "vision", "pose_model", f"must be 'level' or 'full', got {self.pose_model!r}"
+            )
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

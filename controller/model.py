@@ -19,6 +19,7 @@ __all__ = [
     "Plant",
     "f_nominal",
     "lipschitz_paper",
+    "lipschitz_step",
     "lipschitz_tight",
     "model_jacobian",
     "rollout",
@@ -61,15 +62,24 @@ def model_jacobian(x: FloatArray, v: FloatArray, dt: float) -> FloatArray:
     return jac
 
 
-def lipschitz_tight(u_max: float, dt: float) -> float:
-    """A Lipschitz constant of eq. 3 in ``x``, from its Jacobian.
+def lipschitz_step(u: float, dt: float) -> float:
+    """The exact Lipschitz constant in ``x`` of one step of eq. 3 under a surge ``u``.
 
-    ``df/dx = I + u dt (e_chi (-sin psi) + e_y cos psi) e_psi^T``: a rank-one update of the
-    identity with a unit vector ``a`` orthogonal to ``e_psi``, so its largest singular value is
-    ``(c + sqrt(c^2 + 4)) / 2`` with ``c = |u| dt``. That is at most ``1 + c``, the constant the
-    issue asks for, and it is attained to first order; we return ``1 + u_max dt``.
+    ``df/dx = I + c a e_psi^T`` with ``c = |u| dt`` and a unit vector ``a`` orthogonal to
+    ``e_psi``: its largest singular value is ``(c + sqrt(c^2 + 4)) / 2`` for every ``x``, so by the
+    mean value inequality this is a Lipschitz constant, and it is attained.
     """
-    return 1.0 + abs(u_max) * dt
+    c = abs(u) * dt
+    return (c + math.sqrt(c * c + 4.0)) / 2.0
+
+
+def lipschitz_tight(u_max: float, dt: float) -> float:
+    """The tight Lipschitz constant of eq. 3 over ``|u| <= u_max``: ``lipschitz_step(u_max)``.
+
+    It is about ``1 + u_max dt / 2`` (1.0151 for the paper) and at most ``1 + u_max dt`` (1.03),
+    the bound PAPER-NOTES derives; the paper's Lemma 1 gives 3.
+    """
+    return lipschitz_step(u_max, dt)
 
 
 def lipschitz_paper(u_max: float, dt: float) -> float:

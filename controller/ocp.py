@@ -100,7 +100,7 @@ def _fatrop_options(jit: bool) -> dict[str, Any]:
         "structure_detection": "auto",
         "print_time": False,
         "error_on_fail": False,
-        "fatrop": {"print_level": 0, "mu_init": 1e-4, "tol": 1e-9, "max_iter": 500},
+        "fatrop": {"print_level": 0, "mu_init": 1e-3, "tol": 1e-8, "max_iter": 500},
     }
     if jit:
         opts.update(_jit_options())
@@ -121,6 +121,7 @@ def _ipopt_options() -> dict[str, Any]:
             "warm_start_bound_push": 1e-9,
             "warm_start_mult_bound_push": 1e-9,
             "mu_init": 1e-4,
+            "bound_relax_factor": 1e-10,
         },
     }
 
@@ -366,10 +367,14 @@ class Ocp:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(
-        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray
+        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray, *, tightened: bool = True
     ) -> tuple[float, FloatArray]:
-        """Cost and tightened constraint values ``(N, 9)`` of ``inputs`` applied from ``x0``."""
-        cost, g = self._eval(inputs.ravel(), x0, goal, self.radii)
+        """Cost and constraint values ``(N, 7)`` of ``inputs`` applied from ``x0``.
+
+        With ``tightened=False`` the constraints are those of the visible set itself.
+        """
+        radii = self.radii if tightened else np.zeros_like(self.radii)
+        cost, g = self._eval(inputs.ravel(), x0, goal, radii)
         return float(cost), np.asarray(g, dtype=np.float64).reshape(self.horizon, N_CONSTRAINTS)
 
     def _violation(

@@ -13,13 +13,14 @@ measurements it takes the same decisions, bit for bit, in sim, replay and live.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from controller.config import Config
-from controller.model import rollout
+from controller.model import lipschitz_step, rollout
 from controller.ocp import FEASIBILITY_TOL, Ocp, OcpSolution
 from controller.records import ZERO_COMMAND, Command, Decision, Measurement, State
 from controller.triggers import TriggerChoice, TriggerRule, make_rule
@@ -59,7 +60,7 @@ class Scheduler:
     ) -> None:
         self.cfg = cfg
         self.ocp = ocp if ocp is not None else Ocp(cfg)
-        self.rule = rule if rule is not None else make_rule(cfg, self.ocp.radii, self.ocp.horizon)
+        self.rule = rule if rule is not None else make_rule(cfg, self.ocp.horizon)
         self.timer = timer if timer is not None else _no_timer
         self.t0_ns = t0_ns
         self.dt_ns = round(cfg.model.dt * 1e9)
@@ -68,6 +69,7 @@ class Scheduler:
         self._choice: TriggerChoice | None = None
         self._k_i = 0
         self._next = 0
+        self._residuals: deque[float] = deque(maxlen=cfg.trigger.w_window)
 
     # ------------------------------------------------------------------ control
     def set_goal(self, pose: State | FloatArray) -> None:
@@ -155,7 +157,7 @@ class Scheduler:
             timing["step"] = (self.timer() - t_start) * 1e3
             return self._fault(k, stamp, f"solver_failed: {sol.status}", timing, meas.state)
         t_rule = self.timer()
-        choice = self.rule.choose(sol, self.goal)
+        choice = self.rule.choose(sol, self.goal, self._w_estimate())
         timing["rule"] = (self.timer() - t_rule) * 1e3
         self._plan, self._choice, self._k_i = sol, choice, k
         self._next = k + choice.d
@@ -187,6 +189,23 @@ class Scheduler:
             timing_ms=timing,
         )
 
+    def _w_estimate(self) -> float | None:
+        """The online disturbance bound for the rule's cost certificate, if enabled."""
+        trig = self.cfg.trigger
+        if not trig.adapt_w or not self._residuals:
+            return None
+        return min(trig.w_bar, trig.w_safety * max(self._residuals))
+
+    def _observe_residual(self, m: int, residual: float) -> None:
+        """Per-sample disturbance implied by ``residual`` after ``m`` open-loop samples."""
+        plan = self._plan
+        if plan is None or m < 1:
+            return
+        gain = 0.0
+        for j in range(m):  # eps_m for w = 1: the residual is at most w times this
+            gain = lipschitz_step(float(plan.inputs[j, 0]), self.ocp.dt) * gain + 1.0
+        self._residuals.append(residual / gain)
+
     def _verify_claim(
         self, k: int, x: FloatArray
     ) -> tuple[tuple[float, ...], OcpSolution | None, str | None]:
@@ -196,6 +215,9 @@ class Scheduler:
         ``(residual, eps, J_candidate, bound, certified)`` (empty when no claim was made).
         """
         plan, choice = self._plan, self._choice
+        if plan is not None and 0 < k - self._k_i < plan.states.shape[0]:
+            m0 = k - self._k_i
+            self._observe_residual(m0, float(np.linalg.norm(x - plan.states[m0])))
         if plan is None or choice is None or choice.claim_bound is None or choice.claim_eps is None:
             return (), None, None
         m = k - self._k_i
@@ -205,7 +227,9 @@ class Scheduler:
         n = plan.inputs.shape[0]
         cand_inputs = np.zeros_like(plan.inputs)
         cand_inputs[: n - m] = plan.inputs[m:]
-        cost, g = self.ocp.evaluate(x, self.goal, cand_inputs)
+        # The candidate only has to be safe to apply (its nominal states in the visible set);
+        # the rule checks its open-loop tube before it is used for more than one sample.
+        cost, g = self.ocp.evaluate(x, self.goal, cand_inputs, tightened=False)
         feasible = bool(g.min() >= -FEASIBILITY_TOL) and math.isfinite(cost)
         candidate = None
         if feasible:
@@ -220,6 +244,7 @@ class Scheduler:
                 max_violation=max(0.0, -float(g.min())),
             )
         bound = choice.claim_bound
+        # J of the plan used at k + m is min(solver, candidate) <= candidate <= bound.
         certified = 1.0 if cost <= bound + 1e-9 * max(1.0, abs(bound)) and feasible else 0.0
         values = (residual, choice.claim_eps, cost, bound, certified)
         if residual > choice.claim_eps * (1.0 + 1e-9):

@@ -5,7 +5,8 @@ eq. 20 exactly as printed (to show how it behaves), and ``self`` is this project
 derivation is in ``docs/triggering.md``. In short, for a candidate interval ``m``:
 
 * Open-loop error (Lemma 2, with the accumulated error kept and a Lipschitz constant along the
-  plan, ``L_l = 1 + |u_l| dt``): ``||x(k+j) - x^(j)|| <= eps_j``, ``eps_(j+1) = L_j eps_j + w_bar``.
+  plan, ``L_l = (c_l + sqrt(c_l^2 + 4)) / 2`` with ``c_l = |u_l| dt``, the exact constant of
+  one step): ``||x(k+j) - x^(j)|| <= eps_j`` with ``eps_(j+1) = L_j eps_j + w_bar``.
 * Candidate at ``k + m``: the rest of the plan, then ``m`` zero inputs (hold still: under eq. 3
   a zero input is an equilibrium, so no terminal controller is assumed). Its states deviate
   from the plan by ``rho_j = eps_m prod_(l=m)^(j-1) L_l``.
@@ -13,11 +14,13 @@ derivation is in ``docs/triggering.md``. In short, for a candidate interval ``m`
   ``B(m) = J* - L_Q(m) + T(m) + D(m)``, with ``L_Q(m) = sum_(j<m) F(x^_j, V_j)`` (the stage
   cost itself, i.e. the ``||x||^2`` form), the hold tail ``T(m) = m e_N' Q e_N`` and the
   deviation terms ``D(m) = sum (2 ||Q e_j|| rho_j + lambda_max(Q) rho_j^2) + ...``.
-* Accept ``m`` when every open-loop state is inside the visible set for any admissible
-  disturbance, the candidate meets the tightened constraints of its new indices, and either
-  ``T(m) + D(m) <= sigma L_Q(m)`` (the value decreases by at least ``(1 - sigma) L_Q(m)``) or
-  ``B(m) <= c`` (the state stays in the settle set ``{J <= c}``, the ultimate bound that any
-  disturbed MPC can only promise).
+* With ``excess(m) = T(m) + D(m) - sigma L_Q(m)`` the candidate certifies
+  ``J(k+m) <= J* - (1 - sigma) L_Q(m) + excess(m)``. Re-planning at every sample certifies
+  the same with ``m = 1``; let ``gamma = max(0, excess(1))``. Accept ``m`` when every
+  open-loop state is inside the visible set for any admissible disturbance (the tube
+  ``x^_j +- eps_j``, checked exactly) and ``excess(m) <= m gamma``: the open-loop interval
+  certifies, per sample, at least what re-planning at every sample would. Far from the goal
+  ``gamma = 0`` and this is a strict decrease; near it, an ISS-Lyapunov decrease.
 
 The claim ``J*(k+m) <= B(m)`` is checked at the next trigger by the scheduler; it is void, and
 recorded as such, when the measured residual exceeds ``eps_m``.
@@ -25,7 +28,6 @@ recorded as such, when the measured residual exceeds ``eps_m``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -34,6 +36,7 @@ from numpy.typing import NDArray
 
 from controller.config import Config
 from controller.constraints import Geometry, paper_constants, visibility, visibility_bound
+from controller.model import lipschitz_step
 from controller.ocp import OcpSolution
 
 __all__ = [
@@ -58,7 +61,7 @@ class TriggerChoice:
         inequality: the rule's values per candidate ``d = 1..d_max`` (and scalars as 1-tuples).
         claim_bound: the bound ``B(d)`` on ``J*`` at the next trigger, if the rule claims one.
         claim_eps: the open-loop error bound ``eps_d`` that the claim assumes.
-        guarantee: ``"decrease"``, ``"settle"`` or ``"none"`` (no sound interval found, d = 1).
+        guarantee: ``"decrease"``, ``"iss"`` or ``"none"`` (no safe interval found, d = 1).
     """
 
     d: int
@@ -76,8 +79,14 @@ class TriggerRule(Protocol):
         """The rule's name as in ``[trigger] rule``."""
         ...
 
-    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
-        """The next interval for the solution ``sol`` computed at a trigger."""
+    def choose(
+        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+    ) -> TriggerChoice:
+        """The next interval for the solution ``sol`` computed at a trigger.
+
+        ``w_perf`` is the disturbance bound for the performance part of a rule's inequality
+        (an online estimate); safety always uses the configured bound.
+        """
         ...
 
 
@@ -87,9 +96,11 @@ class ClassicRule:
 
     name: str = "classic"
 
-    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+    def choose(
+        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+    ) -> TriggerChoice:
         """Always ``d = 1``."""
-        del sol, goal
+        del sol, goal, w_perf
         return TriggerChoice(d=1)
 
 
@@ -100,9 +111,11 @@ class PeriodicRule:
     period: int
     name: str = "periodic"
 
-    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+    def choose(
+        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+    ) -> TriggerChoice:
         """``d = min(period, N)``."""
-        del goal
+        del goal, w_perf
         return TriggerChoice(d=min(self.period, sol.inputs.shape[0]))
 
 
@@ -123,8 +136,11 @@ class PaperRule:
     sigma: float
     name: str = "paper"
 
-    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
+    def choose(
+        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+    ) -> TriggerChoice:
         """The first violating ``d``; records ``lhs`` and ``rhs`` for every ``d``."""
+        del w_perf
         n = sol.inputs.shape[0]
         norms = np.linalg.norm(sol.states - goal[None, :], axis=1)
         lhs: list[float] = []
@@ -146,19 +162,17 @@ class SelfRule:
     q: FloatArray
     r: FloatArray
     p: FloatArray
-    radii: FloatArray
     w_bar: float
     sigma: float
     dt: float
     d_max: int
-    settle_cost: float
     name: str = "self"
 
-    def open_loop_errors(self, inputs: FloatArray, m: int) -> FloatArray:
+    def open_loop_errors(self, inputs: FloatArray, m: int, w_bar: float) -> FloatArray:
         """``eps_0..eps_m``: the bound on ``||x(k+j) - x^(j)||`` after ``j`` open-loop steps."""
         eps = np.zeros(m + 1)
         for j in range(m):
-            eps[j + 1] = (1.0 + abs(float(inputs[j, 0])) * self.dt) * eps[j] + self.w_bar
+            eps[j + 1] = lipschitz_step(float(inputs[j, 0]), self.dt) * eps[j] + w_bar
         return eps
 
     def _margin(self, x: FloatArray, radius: float) -> float:
@@ -167,8 +181,15 @@ class SelfRule:
         lip = visibility_bound(x, self.geometry, radius)
         return min(float(gi - li * radius) for gi, li in zip(g, lip, strict=True))
 
-    def choose(self, sol: OcpSolution, goal: FloatArray) -> TriggerChoice:
-        """The largest sound ``m``; records every candidate's inequality values."""
+    def choose(
+        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+    ) -> TriggerChoice:
+        """The largest sound ``m``; records every candidate's inequality values.
+
+        The open-loop tube (safety) uses the configured ``w_bar``; the cost certificate uses
+        ``w_perf`` when given (the online estimate, at most ``w_bar``).
+        """
+        w_bar = self.w_bar if w_perf is None else min(w_perf, self.w_bar)
         inputs, states = sol.inputs, sol.states
         n = inputs.shape[0]
         d_max = min(self.d_max if self.d_max > 0 else n - 1, n)
@@ -183,66 +204,69 @@ class SelfRule:
         tail_stage = float(e_n @ self.q @ e_n)
         p_norm = float(np.linalg.norm(self.p @ e_n))
         j_star = float(stage.sum() + e_n @ self.p @ e_n)
-        gains = 1.0 + np.abs(inputs[:, 0]) * self.dt
-        eps_all = self.open_loop_errors(inputs, d_max)
-        open_margin = [self._margin(states[j], float(eps_all[j])) for j in range(1, d_max + 1)]
-        lhs: list[float] = []
-        rhs: list[float] = []
+        gains = [lipschitz_step(float(u), self.dt) for u in inputs[:, 0]]
+        eps_safe = self.open_loop_errors(inputs, d_max, self.w_bar)
+        open_margin = [self._margin(states[j], float(eps_safe[j])) for j in range(1, d_max + 1)]
+        eps_all = self.open_loop_errors(inputs, d_max, w_bar)
+
+        def deviation(first: int, eps: float, holds: int) -> tuple[float, FloatArray]:
+            """Cost increase bound when the state is off by ``eps`` at stage ``first``."""
+            rho = np.zeros(n + 1)
+            rho[first] = eps
+            for j in range(first, n):
+                rho[j + 1] = gains[j] * rho[j]
+            dev = float(np.sum(2.0 * q_norm[first:n] * rho[first:n] + lam_q * rho[first:n] ** 2))
+            dev += holds * (2.0 * q_norm[n] * rho[n] + lam_q * rho[n] ** 2)
+            dev += 2.0 * p_norm * rho[n] + lam_p * rho[n] ** 2
+            return dev, rho
+
+        excess: list[float] = []
         bound: list[float] = []
         safe: list[float] = []
-        accepted: list[tuple[int, str]] = []
+        one_step: list[float] = []
         for m in range(1, d_max + 1):
-            rho = np.zeros(n + 1)
-            rho[m] = eps_all[m]
-            for j in range(m, n):
-                rho[j + 1] = gains[j] * rho[j]
-            dev = float(np.sum(2.0 * q_norm[m:n] * rho[m:n] + lam_q * rho[m:n] ** 2))
-            dev += m * (2.0 * q_norm[n] * rho[n] + lam_q * rho[n] ** 2)
-            dev += 2.0 * p_norm * rho[n] + lam_p * rho[n] ** 2
-            tail = m * tail_stage
+            dev, _ = deviation(m, float(eps_all[m]), m)
             l_q = float(stage[:m].sum())
-            b = j_star - l_q + tail + dev
-            # Safety: the open-loop states for any admissible disturbance, and the candidate's
-            # states against the tightened sets of their new indices (the hold tail sits at the
-            # last, most tightened index).
-            ok = min(open_margin[:m]) >= 0.0
-            for j in range(m + 1, n + 1):
-                if not ok:
-                    break
-                radius = float(self.radii[j - m] + rho[j])
-                ok = self._margin(states[j], radius) >= 0.0
-            if ok:
-                ok = self._margin(states[n], float(self.radii[n] + rho[n])) >= 0.0
-            lhs.append(tail + dev)
-            rhs.append(self.sigma * l_q)
-            bound.append(b)
-            safe.append(1.0 if ok else 0.0)
-            if ok and tail + dev <= self.sigma * l_q:
-                accepted.append((m, "decrease"))
-            elif ok and b <= self.settle_cost:
-                accepted.append((m, "settle"))
+            bound.append(j_star - l_q + m * tail_stage + dev)
+            excess.append(dev - self.sigma * l_q)
+            safe.append(1.0 if min(open_margin[:m]) >= 0.0 else 0.0)
+            # Re-planning at the predicted state x^_(m-1) would face one disturbance of w_bar
+            # and certify its next cost with the rest of this plan as candidate.
+            one_step.append(deviation(m, w_bar, m)[0])
+        # Accept m open-loop samples when their certificate is no worse than the one that
+        # re-planning at each of those samples would give, up to sigma times the stage cost
+        # spent meanwhile: D(m) <= sum_(i<m) D_i(1) + sigma L_Q(m).
+        allowance = np.cumsum(one_step)
+        accepted = [
+            m
+            for m in range(1, d_max + 1)
+            if safe[m - 1] == 1.0
+            and excess[m - 1] <= float(allowance[m - 1]) + 1e-12 * max(1.0, j_star)
+        ]
         inequality = {
-            "lhs": tuple(lhs),
-            "rhs": tuple(rhs),
+            "excess": tuple(excess),
+            "allowance": tuple(float(v) for v in allowance),
             "bound": tuple(bound),
             "safe": tuple(safe),
             "eps": tuple(float(v) for v in eps_all[1:]),
-            "settle_cost": (self.settle_cost,),
+            "w_perf": (w_bar,),
             "j_star": (j_star,),
         }
         if not accepted:
             return TriggerChoice(d=1, inequality=inequality, guarantee="none")
-        d, why = accepted[-1]
+        d = accepted[-1]
         return TriggerChoice(
             d=d,
             inequality=inequality,
             claim_bound=bound[d - 1],
             claim_eps=float(eps_all[d]),
-            guarantee=why,
+            guarantee="decrease"
+            if bound[d - 1] <= j_star - (1 - self.sigma) * float(stage[:d].sum())
+            else "relative",
         )
 
 
-def make_rule(cfg: Config, radii: FloatArray, horizon: int) -> TriggerRule:
+def make_rule(cfg: Config, horizon: int) -> TriggerRule:
     """The rule named by ``[trigger] rule``, with its constants from the configuration."""
     trig = cfg.trigger
     if trig.rule == "classic":
@@ -259,20 +283,13 @@ def make_rule(cfg: Config, radii: FloatArray, horizon: int) -> TriggerRule:
             w_bar=trig.w_bar,
             sigma=trig.sigma,
         )
-    q = np.diag(cfg.cost.q)
-    p = np.diag(cfg.cost.p)
-    settle = trig.settle_radius**2 * (
-        horizon * float(np.max(cfg.cost.q)) + float(np.max(cfg.cost.p))
-    )
     return SelfRule(
         geometry=Geometry.from_config(cfg),
-        q=q,
+        q=np.diag(cfg.cost.q),
         r=np.diag(cfg.cost.r),
-        p=p,
-        radii=radii,
+        p=np.diag(cfg.cost.p),
         w_bar=trig.w_bar,
         sigma=trig.sigma,
         dt=cfg.model.dt,
         d_max=trig.d_max if trig.d_max > 0 else horizon - 1,
-        settle_cost=settle if math.isfinite(settle) else 0.0,
     )
