@@ -5,10 +5,12 @@
 * MCAP: JSON-encoded channels with JSON schemas, so Foxglove can plot them:
   ``/servo/decision`` (the whole decision), ``/servo/state`` (``chi, y, z, psi`` when known),
   ``/servo/command`` (``u, w, r``), and at triggers the frame the vision ran on
-  (``/camera/trigger/image``, Foxglove's ``foxglove.CompressedImage`` or ``foxglove.RawImage``),
+  (``/camera/trigger/image`` as Foxglove's ``foxglove.CompressedImage``, or
+  ``/camera/trigger/image_raw`` as ``foxglove.RawImage`` for raw frames),
   the detected corners (``/camera/trigger/corners``, ``foxglove.ImageAnnotations``, drawn over
-  the image) and the detection itself (``/servo/detection``). Non-finite floats become ``null``
-  there, because JSON has no NaN and a browser refuses it.
+  the image) and the detection itself (``/servo/detection``). JSON has no NaN and a browser
+  refuses it, so non-finite floats are written as the strings ``"NaN"``, ``"Infinity"``,
+  ``"-Infinity"`` in the decision channel (read back exactly) and as ``null`` elsewhere.
 * :func:`decisions_digest`: SHA-256 over the canonical JSON (sorted keys, no spaces) of the
   fields of :data:`controller.records.DECISION_FIELDS_COMPARED`, one line per decision: two runs
   decided the same, bit for bit, exactly when their digests agree.
@@ -55,6 +57,7 @@ __all__ = [
     "GROUND_TRUTH_TOPIC",
     "STATE_TOPIC",
     "TRIGGER_IMAGE_TOPIC",
+    "TRIGGER_RAW_IMAGE_TOPIC",
     "JsonlDecisionWriter",
     "McapDecisionWriter",
     "TriggeredFrame",
@@ -79,6 +82,7 @@ STATE_TOPIC = "/servo/state"
 COMMAND_TOPIC = "/servo/command"
 DETECTION_TOPIC = "/servo/detection"
 TRIGGER_IMAGE_TOPIC = "/camera/trigger/image"
+TRIGGER_RAW_IMAGE_TOPIC = "/camera/trigger/image_raw"
 CORNERS_TOPIC = "/camera/trigger/corners"
 
 
@@ -219,14 +223,17 @@ class TriggeredFrame:
     observation: MarkerObservation | None
 
 
-def _finite(obj: Any) -> Any:
-    """``obj`` with non-finite floats replaced by ``None`` (strict JSON)."""
+def _strict(obj: Any, *, as_text: bool) -> Any:
+    """``obj`` in strict JSON: non-finite floats become ``"NaN"``/``"Infinity"``/``"-Infinity"``
+    (``as_text``, which ``float()`` reads back exactly) or ``None`` (which plots skip)."""
     if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
+        if math.isfinite(obj):
+            return obj
+        return json.dumps(obj) if as_text else None
     if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: _strict(v, as_text=as_text) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
+        return [_strict(v, as_text=as_text) for v in obj]
     return obj
 
 
@@ -248,6 +255,8 @@ _COLOR = {
 }
 _POINT2 = {"type": "object", "properties": {"x": _NUM, "y": _NUM}, "required": ["x", "y"]}
 _VEC = {"type": ["array", "null"], "items": _NUM_OR_NULL}
+_FLOAT_TEXT = {"type": ["number", "string"]}  # "NaN", "Infinity", "-Infinity" as text
+_VEC_TEXT = {"type": ["array", "null"], "items": _FLOAT_TEXT}
 
 
 def _obj(properties: Mapping[str, Any], required: Iterable[str] | None = None) -> dict[str, Any]:
@@ -264,16 +273,16 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
             "k": _INT,
             "stamp_ns": _INT,
             "triggered": {"type": "boolean"},
-            "x": _VEC,
-            "command": _VEC,
-            "plan": {"type": "array", "items": _VEC},
+            "x": _VEC_TEXT,
+            "command": _VEC_TEXT,
+            "plan": {"type": "array", "items": _VEC_TEXT},
             "d": {"type": ["integer", "null"]},
             "rule": {"type": "string"},
-            "inequality": {"type": "object", "additionalProperties": _VEC},
+            "inequality": {"type": "object", "additionalProperties": _VEC_TEXT},
             "solver": {"type": ["string", "null"]},
             "reason": {"type": ["string", "null"]},
-            "cost": _NUM_OR_NULL,
-            "timing_ms": {"type": "object", "additionalProperties": _NUM_OR_NULL},
+            "cost": {"type": ["number", "string", "null"]},
+            "timing_ms": {"type": "object", "additionalProperties": _FLOAT_TEXT},
         },
         required=["k", "stamp_ns", "triggered", "x", "command"],
     ),
@@ -381,7 +390,8 @@ class McapDecisionWriter:
             self._meta["vehicle"] = vehicle
         self._stack: ExitStack | None = None
         self._writer: McapWriter | None = None
-        self._channels: dict[str, int] = {}
+        self._channels: dict[str, tuple[str, int]] = {}
+        self._schema_ids: dict[str, int] = {}
         self._seq: dict[int, int] = {}
 
     def __enter__(self) -> Self:
@@ -405,21 +415,28 @@ class McapDecisionWriter:
     def _channel(self, topic: str, schema: str) -> tuple[McapWriter, int]:
         if self._writer is None:
             raise OutputError(f"{self.path}: McapDecisionWriter used outside its `with` block")
-        cid = self._channels.get(topic)
-        if cid is None:
+        known = self._channels.get(topic)
+        if known is not None:
+            if known[0] != schema:
+                raise OutputError(f"{self.path}: topic {topic} carries {known[0]}, not {schema}")
+            return self._writer, known[1]
+        sid = self._schema_ids.get(schema)
+        if sid is None:
             sid = self._writer.register_schema(
-                name=schema,
-                encoding="jsonschema",
-                data=json.dumps(_SCHEMAS[schema]).encode(),
+                name=schema, encoding="jsonschema", data=json.dumps(_SCHEMAS[schema]).encode()
             )
-            cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-            self._channels[topic] = cid
+            self._schema_ids[schema] = sid
+        cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._channels[topic] = (schema, cid)
         return self._writer, cid
 
-    def _write(self, topic: str, schema: str, log_ns: int, obj: Any) -> None:
+    def _write(
+        self, topic: str, schema: str, log_ns: int, obj: Any, *, as_text: bool = False
+    ) -> None:
         writer, cid = self._channel(topic, schema)
         seq = self._seq.get(cid, 0)
-        data = json.dumps(_finite(obj), allow_nan=False, separators=(",", ":")).encode()
+        strict = _strict(obj, as_text=as_text)
+        data = json.dumps(strict, allow_nan=False, separators=(",", ":")).encode()
         writer.add_message(
             channel_id=cid, log_time=log_ns, publish_time=log_ns, sequence=seq, data=data
         )
@@ -428,7 +445,8 @@ class McapDecisionWriter:
     def add_decision(self, decision: Decision) -> None:
         """Write one decision on the decision, state (when known) and command channels."""
         t = decision.stamp_ns
-        self._write(DECISION_TOPIC, "auv_servo.Decision", t, decision_to_dict(decision))
+        record = decision_to_dict(decision)
+        self._write(DECISION_TOPIC, "auv_servo.Decision", t, record, as_text=True)
         stamp = _time(t)
         if decision.x is not None:
             state = {"timestamp": stamp, "k": decision.k, "triggered": decision.triggered}
@@ -461,7 +479,7 @@ class McapDecisionWriter:
                 "step": frame.step,
                 "data": data,
             }
-            self._write(TRIGGER_IMAGE_TOPIC, "foxglove.RawImage", t, raw)
+            self._write(TRIGGER_RAW_IMAGE_TOPIC, "foxglove.RawImage", t, raw)
         points: list[dict[str, Any]] = []
         texts: list[dict[str, Any]] = []
         if obs is not None and obs.corners_px:
@@ -543,7 +561,7 @@ def write_decisions_mcap(
 def read_decisions_mcap(path: str | os.PathLike[str]) -> list[Decision]:
     """The decisions of an MCAP log written by :class:`McapDecisionWriter`, in log order.
 
-    Exact when every float of the decisions was finite (non-finite ones were written as null).
+    Exact, non-finite floats included.
 
     Raises:
         DecisionLogError: the file is missing, not MCAP, or a message is not a decision.

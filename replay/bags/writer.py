@@ -156,8 +156,15 @@ class BagWriter:
             raise OutputError(f"{self.path}: topic {topic} carries {known}, cannot add {msgtype}")
         return self._backend
 
-    def add_frame(self, topic: str, frame: Frame) -> None:
-        """Add one camera frame (compressed as ``CompressedImage``, raw as ``Image``)."""
+    def add_frame(self, topic: str, frame: Frame, *, log_ns: int | None = None) -> None:
+        """Add one camera frame (compressed as ``CompressedImage``, raw as ``Image``).
+
+        Args:
+            topic: the camera topic.
+            frame: the frame; its ``stamp_ns`` goes in the message header.
+            log_ns: when the recorder received it (the bag's log time); ``frame.stamp_ns`` by
+                default. Readers order by log time and use the header stamp.
+        """
         if frame.encoding in ("jpeg", "png"):
             msgtype = COMPRESSED_IMAGE
         elif frame.encoding in RAW_ENCODINGS:
@@ -179,8 +186,10 @@ class BagWriter:
                 f"(expected jpeg, png, {', '.join(RAW_ENCODINGS)})"
             )
         self._check_stamp(topic, frame.stamp_ns)
+        log = frame.stamp_ns if log_ns is None else log_ns
+        self._check_stamp(topic, log)
         backend = self._ready(topic, msgtype)
-        self._write(backend, topic, msgtype, frame.stamp_ns, frame)
+        self._write(backend, topic, msgtype, log, frame)
 
     def add_string(self, topic: str, stamp_ns: int, text: str) -> None:
         """Add one ``std_msgs/msg/String`` message, logged at ``stamp_ns``."""
@@ -240,7 +249,8 @@ def write_bag(
 class _Backend:
     """One container format: write messages, then close (finish) or abort."""
 
-    def write(self, topic: str, msgtype: str, stamp_ns: int, obj: Any, seq: int) -> None:
+    def write(self, topic: str, msgtype: str, log_ns: int, obj: Any, seq: int) -> None:
+        """Write ``obj`` (a Frame, or the text of a String) logged at ``log_ns``."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -268,7 +278,7 @@ class _McapBackend(_Backend):
         self._writer = McapRos2Writer(self._file)
         self._schemas: dict[str, Any] = {}
 
-    def write(self, topic: str, msgtype: str, stamp_ns: int, obj: Any, seq: int) -> None:
+    def write(self, topic: str, msgtype: str, log_ns: int, obj: Any, seq: int) -> None:
         schema = self._schemas.get(msgtype)
         if schema is None:
             text, _ = ros2_typestore().generate_msgdef(msgtype, ros_version=2)
@@ -278,7 +288,7 @@ class _McapBackend(_Backend):
             message: dict[str, Any] = {"data": obj}
         else:
             frame: Frame = obj
-            sec, nsec = _sec_nsec(stamp_ns)
+            sec, nsec = _sec_nsec(frame.stamp_ns)
             header = {"stamp": {"sec": sec, "nanosec": nsec}, "frame_id": frame.frame_id}
             if msgtype == COMPRESSED_IMAGE:
                 message = {"header": header, "format": frame.encoding, "data": frame.data}
@@ -293,7 +303,7 @@ class _McapBackend(_Backend):
                     "data": frame.data,
                 }
         self._writer.write_message(
-            topic, schema, message, log_time=stamp_ns, publish_time=stamp_ns, sequence=seq
+            topic, schema, message, log_time=log_ns, publish_time=log_ns, sequence=seq
         )
 
     def close(self) -> None:
@@ -319,24 +329,24 @@ class _RosbagsBackend(_Backend):
         self._writer.open()
         self._connections: dict[str, Connection] = {}
 
-    def write(self, topic: str, msgtype: str, stamp_ns: int, obj: Any, seq: int) -> None:
+    def write(self, topic: str, msgtype: str, log_ns: int, obj: Any, seq: int) -> None:
         conn = self._connections.get(topic)
         if conn is None:
             conn = self._writer.add_connection(topic, msgtype, typestore=self._store)
             self._connections[topic] = conn
-        msg = self._message(msgtype, stamp_ns, obj, seq)
+        msg = self._message(msgtype, obj, seq)
         if self._ros1:
             raw = self._store.serialize_ros1(msg, msgtype)
         else:
             raw = self._store.serialize_cdr(msg, msgtype)
-        self._writer.write(conn, stamp_ns, raw)
+        self._writer.write(conn, log_ns, raw)
 
-    def _message(self, msgtype: str, stamp_ns: int, obj: Any, seq: int) -> Any:
+    def _message(self, msgtype: str, obj: Any, seq: int) -> Any:
         types = self._store.types
         if msgtype == STRING:
             return types[STRING](data=obj)
         frame: Frame = obj
-        sec, nsec = _sec_nsec(stamp_ns)
+        sec, nsec = _sec_nsec(frame.stamp_ns)
         stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
         if self._ros1:
             header = types["std_msgs/msg/Header"](seq=seq, stamp=stamp, frame_id=frame.frame_id)
