@@ -30,8 +30,8 @@ def load_signing_key(path: str | Path) -> bytes:
     """The 32-byte secret stored in ``path``.
 
     Raises:
-        SigningError: naming the file when it is missing, not a regular file, readable or
-            writable by group or others, or not 32 raw bytes / 64 hex characters.
+        SigningError: naming the file when it is missing, a symbolic link, not a regular
+            file, of a mode other than 0600 (or 0400), or not 32 raw bytes / 64 hex characters.
     """
     path = Path(path)
     try:
@@ -44,7 +44,7 @@ def load_signing_key(path: str | Path) -> bytes:
         if not stat.S_ISREG(info.st_mode):
             raise SigningError(f"{path}: the signing key is not a regular file")
         mode = stat.S_IMODE(info.st_mode)
-        if mode & 0o077 or not mode & stat.S_IRUSR:
+        if mode not in (0o600, 0o400):
             raise SigningError(
                 f"{path}: the signing key has mode {mode:04o}; it must be 0600 "
                 f"(chmod 600 {path}) so that only its owner can read it"
