@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import pytest
 from mcap_ros2.writer import Writer as McapRos2Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores, get_typestore
 
 from controller.records import Frame
@@ -291,3 +293,30 @@ def test_rewriting_a_rosbag2_directory_replaces_it(tmp_path: Path, jpeg_frames: 
         assert bag.frame_count() == 2
         assert len(list(bag.frames())) == 2
     assert sorted(p.name for p in path.iterdir()) == ["metadata.yaml", "run.mcap"]
+
+
+@pytest.mark.parametrize("mode", ["FILE", "MESSAGE"])
+@pytest.mark.parametrize("plugin", ["SQLITE3", "MCAP"])
+def test_zstd_compressed_rosbag2(tmp_path: Path, jpeg_frames: Any, mode: str, plugin: str) -> None:
+    """Compressed bags (as `ros2 bag record --compression-mode file|message`) read the same."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types = store.types
+    frames = jpeg_frames(4)
+    path = tmp_path / "zstd"
+    writer = Ros2Writer(path, version=8, storage_plugin=StoragePlugin[plugin])
+    writer.set_compression(CompressionMode[mode], CompressionFormat.ZSTD)
+    writer.open()
+    conn = writer.add_connection(CAM, "sensor_msgs/msg/CompressedImage", typestore=store)
+    for f in frames:
+        stamp = types["builtin_interfaces/msg/Time"](
+            sec=f.stamp_ns // 10**9, nanosec=f.stamp_ns % 10**9
+        )
+        msg = types["sensor_msgs/msg/CompressedImage"](
+            header=types["std_msgs/msg/Header"](stamp=stamp, frame_id="c"),
+            format="jpeg",
+            data=np.frombuffer(f.data, np.uint8),
+        )
+        writer.write(conn, f.stamp_ns, store.serialize_cdr(msg, "sensor_msgs/msg/CompressedImage"))
+    writer.close()
+    with open_bag(path) as bag:
+        assert frames_digest(bag.frames()) == frames_digest(frames)
