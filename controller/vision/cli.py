@@ -1,0 +1,152 @@
+"""``auv-servo detect IMAGE``: marker detection and pose on one image.
+
+The pose of each marker is the camera's ``[chi, y, z, psi]`` in that marker's target frame
+(DESIGN.md), from IPPE with the lower reprojection error: a single image has no prior.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from controller.config import CameraConfig, TargetConfig
+from controller.errors import VisionError
+from controller.vision.camera import Camera
+from controller.vision.detector import MarkerDetector
+from controller.vision.pose import PoseEstimator
+
+__all__ = ["detect_image", "register", "run_detect"]
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add the ``detect`` subcommand."""
+    defaults = TargetConfig()
+    parser = sub.add_parser(
+        "detect",
+        help="marker detection and pose on one image",
+        description=(
+            "Detect ArUco / AprilTag markers in IMAGE and estimate the camera pose "
+            "[chi, y, z, psi] in each marker's target frame. Exit codes: 0 success, "
+            "2 bad input (unreadable image, unknown dictionary, bad calibration file)."
+        ),
+    )
+    parser.add_argument("image", metavar="IMAGE", help="image file (any format OpenCV reads)")
+    parser.add_argument(
+        "--dictionary",
+        default=defaults.dictionary,
+        help=f"OpenCV dictionary name (default {defaults.dictionary}; e.g. DICT_APRILTAG_36h11)",
+    )
+    parser.add_argument(
+        "--camera",
+        metavar="F",
+        default="",
+        help=(
+            "OpenCV calibration file (camera_matrix, distortion_coefficients); default: a "
+            f"pinhole with a {CameraConfig().hfov_deg:g} degree horizontal field of view"
+        ),
+    )
+    parser.add_argument(
+        "--marker-size",
+        type=float,
+        default=2.0 * defaults.half_width,
+        metavar="M",
+        help=f"side of the marker's black square in metres (default {2 * defaults.half_width:g})",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run_detect)
+
+
+def detect_image(
+    image_path: str | Path, *, dictionary: str, camera_file: str = "", marker_size: float = 0.2
+) -> dict[str, Any]:
+    """The ``detect`` result for one image as a JSON-ready dict.
+
+    Returns:
+        ``{"image", "dictionary", "camera", "markers": [{"id", "corners", "pose",
+        "reprojection_error_px"}]}``; ``pose`` is ``[chi, y, z, psi]`` or ``None``.
+
+    Raises:
+        VisionError: naming the image, dictionary or calibration file that is unusable.
+    """
+    path = Path(image_path)
+    if not (math.isfinite(marker_size) and marker_size > 0):
+        raise VisionError(f"--marker-size must be a positive number of metres, got {marker_size}")
+    detector = MarkerDetector(dictionary)
+    if not path.is_file():
+        raise VisionError(f"{path}: no such image file")
+    raw = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if raw is None:
+        raise VisionError(f"{path}: cannot read as an image")
+    image = np.asarray(raw, dtype=np.uint8)
+    height, width = image.shape[:2]
+    if camera_file:
+        camera = Camera.from_calibration(camera_file, width=width, height=height)
+        if (camera.width, camera.height) != (width, height):
+            raise VisionError(
+                f"{camera_file}: calibration is for {camera.width}x{camera.height}, "
+                f"{path} is {width}x{height}"
+            )
+    else:
+        hfov = CameraConfig().hfov_deg
+        fx = (width / 2.0) / math.tan(math.radians(hfov) / 2.0)
+        vfov = math.degrees(2.0 * math.atan((height / 2.0) / fx))  # square pixels
+        camera = Camera.from_fov(width=width, height=height, hfov_deg=hfov, vfov_deg=vfov)
+    half = marker_size / 2.0
+    estimator = PoseEstimator(camera, half_width=half, half_height=half)
+    markers = []
+    for det in detector.detect(image):
+        est = estimator.estimate(det.corners_px)
+        markers.append(
+            {
+                "id": det.marker_id,
+                "corners": [[float(u), float(v)] for u, v in det.corners_px],
+                "pose": None if est is None else [float(v) for v in est.chosen.state],
+                "reprojection_error_px": None
+                if est is None
+                else float(est.chosen.reprojection_error_px),
+            }
+        )
+    return {
+        "image": str(image_path),
+        "dictionary": dictionary,
+        "camera": camera_file or f"pinhole hfov {CameraConfig().hfov_deg:g} deg",
+        "markers": markers,
+    }
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    """Handler of ``detect``: 0 on success (also when no marker is found), 2 on bad input."""
+    try:
+        result = detect_image(
+            args.image,
+            dictionary=args.dictionary,
+            camera_file=args.camera,
+            marker_size=args.marker_size,
+        )
+    except VisionError as err:
+        print(f"auv-servo detect: {err}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    markers = result["markers"]
+    print(f"{result['image']}: {len(markers)} marker(s) of {result['dictionary']}")
+    for m in markers:
+        corners = " ".join(f"({u:.2f},{v:.2f})" for u, v in m["corners"])
+        if m["pose"] is None:
+            pose = "pose: none"
+        else:
+            chi, y, z, psi = m["pose"]
+            pose = (
+                f"chi {chi:+.3f} m  y {y:+.3f} m  z {z:+.3f} m  psi {math.degrees(psi):+.2f} deg"
+                f"  (reprojection {m['reprojection_error_px']:.3f} px)"
+            )
+        print(f"  id {m['id']:4d}  corners {corners}  {pose}")
+    return 0

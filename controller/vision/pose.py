@@ -1,0 +1,380 @@
+"""Marker pose to vehicle state: IPPE, its two-fold ambiguity, and the sanity checks.
+
+Frames (DESIGN.md):
+
+- target frame ``T``: origin at the marker centre, ``chi`` from the vehicle side into the
+  marker plane, ``y`` right, ``z`` down; the marker lies in the plane ``chi = 0``;
+- body frame ``B``: x forward, y right, z down; the vehicle at ``(chi, y, z)`` with heading
+  ``psi`` (positive turning right seen from above, a rotation about ``z``), no roll or pitch;
+- camera frame ``C`` (OpenCV): x right, y down, z forward, at the body origin, so
+  ``body = (z, x, y)`` of the camera;
+- marker frame ``M`` (OpenCV's ``SOLVEPNP_IPPE_SQUARE`` object frame): x right, y up, z out of
+  the marker towards the viewer, corners ``(-w, h), (w, h), (w, -h), (-w, -h)`` in the order
+  the ArUco detector returns them (top-left first, clockwise in the image).
+
+A real camera rolls and pitches a little; a state keeps only the position and the heading of
+the optical axis projected on the horizontal plane.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from controller.config import Config
+from controller.records import State
+from controller.vision.camera import Camera, FloatArray
+
+__all__ = [
+    "AMBIGUITY_PX",
+    "POSE_MODELS",
+    "R_BODY_FROM_CAMERA",
+    "R_TARGET_FROM_MARKER",
+    "PoseCandidate",
+    "PoseEstimate",
+    "PoseEstimator",
+    "camera_pose_to_state",
+    "marker_corners_marker",
+    "marker_corners_target",
+    "state_distance",
+    "state_to_camera_pose",
+    "wrap_angle",
+]
+
+R_BODY_FROM_CAMERA: FloatArray = np.array(
+    [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=np.float64
+)
+"""``p_body = R @ p_cam``: body x is camera z, body y is camera x, body z is camera y."""
+
+R_TARGET_FROM_MARKER: FloatArray = np.array(
+    [[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], dtype=np.float64
+)
+"""``p_target = R @ p_marker``: marker x is target y, marker y is -z, marker z is -chi."""
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped into ``[-pi, pi)``."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def marker_corners_marker(half_width: float, half_height: float) -> FloatArray:
+    """The four corners ``(4, 3)`` in the marker frame, in ArUco's corner order."""
+    w, h = half_width, half_height
+    return np.array([[-w, h, 0.0], [w, h, 0.0], [w, -h, 0.0], [-w, -h, 0.0]], dtype=np.float64)
+
+
+def marker_corners_target(half_width: float, half_height: float) -> FloatArray:
+    """The four corners ``(4, 3)`` in the target frame ``(chi, y, z)``, in ArUco's order."""
+    return marker_corners_marker(half_width, half_height) @ R_TARGET_FROM_MARKER.T
+
+
+def _r_target_from_body(psi: float) -> FloatArray:
+    c, s = math.cos(psi), math.sin(psi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+def state_to_camera_pose(x: Sequence[float]) -> tuple[FloatArray, FloatArray]:
+    """``(R, t)`` with ``p_cam = R @ p_target + t`` for the vehicle at state ``x``."""
+    chi, y, z, psi = (float(v) for v in x)
+    r_tc = _r_target_from_body(psi) @ R_BODY_FROM_CAMERA
+    r_ct = r_tc.T
+    return r_ct, -r_ct @ np.array([chi, y, z], dtype=np.float64)
+
+
+def camera_pose_to_state(r_ct: FloatArray, t_ct: FloatArray) -> State:
+    """The state of a camera with ``p_cam = r_ct @ p_target + t_ct``.
+
+    The heading is that of the optical axis projected on the horizontal plane.
+    """
+    position = -r_ct.T @ np.asarray(t_ct, dtype=np.float64).reshape(3)
+    forward = r_ct.T @ np.array([0.0, 0.0, 1.0])
+    psi = math.atan2(float(forward[1]), float(forward[0]))
+    return State(float(position[0]), float(position[1]), float(position[2]), psi)
+
+
+def state_distance(a: Sequence[float], b: Sequence[float], lever_m: float = 1.0) -> float:
+    """A distance between poses in metres: position difference plus ``lever_m`` times yaw
+    difference (the arc the yaw error sweeps at ``lever_m``)."""
+    dp = math.dist(a[:3], b[:3])
+    return dp + lever_m * abs(wrap_angle(float(a[3]) - float(b[3])))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PoseCandidate:
+    """One pose solution of the marker.
+
+    Attributes:
+        state: the vehicle state it implies.
+        reprojection_error_px: RMS distance between the detected and reprojected corners.
+        rvec: OpenCV rotation vector of the marker in the camera frame.
+        tvec: OpenCV translation of the marker in the camera frame, metres.
+    """
+
+    state: State
+    reprojection_error_px: float
+    rvec: tuple[float, float, float]
+    tvec: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PoseEstimate:
+    """The chosen pose, the other IPPE solution, and how the choice was made.
+
+    Attributes:
+        chosen: the solution used.
+        alternative: the other solution of the planar ambiguity, ``None`` when IPPE gave one.
+        by: ``"prior"`` (closer to the prior state, both solutions fitting about equally) or
+            ``"reprojection"`` (lower error).
+    """
+
+    chosen: PoseCandidate
+    alternative: PoseCandidate | None
+    by: str
+
+
+POSE_MODELS = ("level", "full")
+"""``level``: 4 degrees of freedom, roll and pitch zero as the vehicle model has them;
+``full``: OpenCV's 6-DOF IPPE pose, projected on ``[chi, y, z, psi]``."""
+
+AMBIGUITY_PX = 1.0
+"""Two pose solutions whose RMS reprojection errors differ by less than this (px) are both
+consistent with the corners (their noise is 0.2-0.3 px); only then may a prior choose."""
+
+_GN_ITERATIONS = 40
+_GN_TOLERANCE = 1e-7  # metres / radians: far below what the corners resolve
+_SAME_POSE = 1e-6
+
+
+class PoseEstimator:
+    """Vehicle state from the four image corners of a marker of known size.
+
+    The two IPPE solutions of the planar ambiguity come first (``cv2.solvePnPGeneric`` with
+    ``SOLVEPNP_IPPE_SQUARE``, or ``SOLVEPNP_IPPE`` for a rectangle). With ``pose_model =
+    "level"`` each is then refined by Gauss-Newton over ``[chi, y, z, psi]`` alone, minimising
+    the corner reprojection error: a level camera cannot tilt, and the tilt is what a frontal
+    view of one marker determines worst (a 0.3 px error in the marker's aspect ratio tilts
+    the 6-DOF pose by several degrees and moves the camera by centimetres). The price: a
+    camera that is in fact pitched by ``theta`` reads as a depth offset ``z ~ -d tan(theta)``
+    with a small reprojection error (0.66 px at 5 degrees and 1 m), too small for the
+    ``max_reprojection_px`` check. Use ``pose_model = "full"`` on a vehicle that pitches.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        *,
+        half_width: float,
+        half_height: float,
+        pose_model: str = "level",
+    ) -> None:
+        """Estimate poses seen by ``camera`` of a marker ``2 half_width x 2 half_height`` m.
+
+        Raises:
+            ValueError: when ``pose_model`` is not one of :data:`POSE_MODELS`.
+        """
+        if pose_model not in POSE_MODELS:
+            raise ValueError(f"pose_model must be one of {POSE_MODELS}, got {pose_model!r}")
+        self._camera = camera
+        self._k = camera.matrix
+        self._dist = camera.dist_coeffs
+        self._object = marker_corners_marker(half_width, half_height)
+        self._target = marker_corners_target(half_width, half_height)
+        square = math.isclose(half_width, half_height, rel_tol=1e-12)
+        self._flags = cv2.SOLVEPNP_IPPE_SQUARE if square else cv2.SOLVEPNP_IPPE
+        self._level = pose_model == "level"
+
+    @classmethod
+    def from_config(cls, cfg: Config, camera: Camera) -> PoseEstimator:
+        """The estimator of ``[target]``'s marker size and ``[vision] pose_model``."""
+        return cls(
+            camera,
+            half_width=cfg.target.half_width,
+            half_height=cfg.target.half_height,
+            pose_model=cfg.vision.pose_model,
+        )
+
+    @property
+    def camera(self) -> Camera:
+        """The camera the corners come from."""
+        return self._camera
+
+    def reprojection_error(self, state: Sequence[float], corners_px: FloatArray) -> float:
+        """RMS over the four corners of the pixel distance between ``corners_px`` and the
+        corners projected from ``state`` (``inf`` when a corner falls behind the camera)."""
+        r_ct, t_ct = state_to_camera_pose(state)
+        cam_pts = self._target @ r_ct.T + t_ct
+        if np.any(cam_pts[:, 2] <= 0.0):
+            return math.inf
+        diff = self._camera.project(cam_pts) - np.asarray(corners_px, dtype=np.float64).reshape(
+            4, 2
+        )
+        return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
+
+    def ippe(self, corners_px: FloatArray) -> list[PoseCandidate]:
+        """The IPPE solutions (6-DOF, up to two) for corners ``(4, 2)``, unsorted.
+
+        Both IPPE variants return NaN on some exact, noise-free corner sets (the marker seen
+        straight on but for a pure yaw, e.g. ``[-1, 0, 0.046875, 0.0859375]``): then generic
+        ``SOLVEPNP_IPPE`` is tried, then ``SOLVEPNP_SQPNP`` (one global solution).
+        """
+        img = np.ascontiguousarray(np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2))
+        for flags in (self._flags, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+            out = self._ippe(img, flags)
+            if out:
+                return out
+        return []
+
+    def _ippe(self, img: FloatArray, flags: int) -> list[PoseCandidate]:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            self._object.reshape(4, 1, 3), img, self._k, self._dist, flags=flags
+        )
+        out: list[PoseCandidate] = []
+        for i in range(int(n)):
+            rvec = np.asarray(rvecs[i], dtype=np.float64).reshape(3)
+            tvec = np.asarray(tvecs[i], dtype=np.float64).reshape(3)
+            if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+                continue
+            r_cm, _ = cv2.Rodrigues(rvec)
+            r_ct = np.asarray(r_cm, dtype=np.float64) @ R_TARGET_FROM_MARKER.T
+            state = camera_pose_to_state(r_ct, tvec)
+            out.append(
+                PoseCandidate(
+                    state=state,
+                    reprojection_error_px=self._ippe_error(rvec, tvec, img),
+                    rvec=(float(rvec[0]), float(rvec[1]), float(rvec[2])),
+                    tvec=(float(tvec[0]), float(tvec[1]), float(tvec[2])),
+                )
+            )
+        return out
+
+    def candidates(self, corners_px: FloatArray) -> list[PoseCandidate]:
+        """The pose solutions for corners ``(4, 2)``, lowest reprojection error first.
+
+        ``full``: the IPPE pair. ``level``: each IPPE solution within :data:`AMBIGUITY_PX`
+        of the best, refined to a level camera; the pair often descends to one pose, which
+        is then kept once.
+        """
+        out = sorted(self.ippe(corners_px), key=lambda c: c.reprojection_error_px)
+        if self._level and out:
+            norm = np.asarray(
+                cv2.undistortPoints(
+                    np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), self._k, self._dist
+                ),
+                dtype=np.float64,
+            ).reshape(4, 2)
+            limit = out[0].reprojection_error_px + AMBIGUITY_PX
+            refined: list[PoseCandidate] = []
+            for cand in out:
+                if cand.reprojection_error_px > limit:
+                    continue
+                state = self._refine_level(cand.state, norm)
+                if state is not None and all(
+                    state_distance(state, r.state) > _SAME_POSE for r in refined
+                ):
+                    refined.append(self._candidate(state, corners_px))
+            out = sorted(refined, key=lambda c: c.reprojection_error_px)
+        return out
+
+    def estimate(self, corners_px: FloatArray, prior: State | None = None) -> PoseEstimate | None:
+        """The pose for corners ``(4, 2)``; ``None`` when no solution is found.
+
+        When two solutions fit the corners about equally well (reprojection errors within
+        :data:`AMBIGUITY_PX`) and a ``prior`` (the scheduler's prediction) is given, the one
+        nearer to it is kept (:func:`state_distance`, yaw weighted by the prior's distance to
+        the marker, which is how far a yaw error moves the marker in the image); otherwise the
+        one with the lower reprojection error. A prior never overrules the corners.
+        """
+        cands = self.candidates(corners_px)
+        if not cands:
+            return None
+        best = cands[0]
+        other = cands[1] if len(cands) > 1 else None
+        if prior is None or other is None:
+            return PoseEstimate(chosen=best, alternative=other, by="reprojection")
+        if other.reprojection_error_px > best.reprojection_error_px + AMBIGUITY_PX:
+            return PoseEstimate(chosen=best, alternative=other, by="reprojection")
+        lever = max(math.dist(prior[:3], (0.0, 0.0, 0.0)), 0.1)
+        if state_distance(other.state, prior, lever) < state_distance(best.state, prior, lever):
+            return PoseEstimate(chosen=other, alternative=best, by="prior")
+        return PoseEstimate(chosen=best, alternative=other, by="prior")
+
+    def _candidate(self, state: State, corners_px: FloatArray) -> PoseCandidate:
+        r_ct, t_ct = state_to_camera_pose(state)
+        rvec, _ = cv2.Rodrigues(r_ct @ R_TARGET_FROM_MARKER)
+        rv = np.asarray(rvec, dtype=np.float64).reshape(3)
+        return PoseCandidate(
+            state=state,
+            reprojection_error_px=self.reprojection_error(state, corners_px),
+            rvec=(float(rv[0]), float(rv[1]), float(rv[2])),
+            tvec=(float(t_ct[0]), float(t_ct[1]), float(t_ct[2])),
+        )
+
+    def _ippe_error(self, rvec: FloatArray, tvec: FloatArray, img: FloatArray) -> float:
+        proj, _ = cv2.projectPoints(self._object, rvec, tvec, self._k, self._dist)
+        diff = np.asarray(proj, dtype=np.float64).reshape(4, 2) - img.reshape(4, 2)
+        return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
+
+    def _refine_level(self, start: State, norm: FloatArray) -> State | None:
+        """Gauss-Newton on ``[chi, y, z, psi]`` for undistorted normalised corners ``(4, 2)``;
+        residuals are scaled to pixels. ``None`` when it leaves the half space in front of
+        the marker or does not converge to a finite point."""
+        fx, fy = self._camera.fx, self._camera.fy
+        ys, zs = self._target[:, 1], self._target[:, 2]
+        x = np.array(start, dtype=np.float64)
+
+        jac = np.zeros((8, 4))
+
+        def residual(v: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+            chi, y, z, psi = v
+            c, s = math.cos(psi), math.sin(psi)
+            d1, d2 = ys - y, zs - z
+            bx = s * d1 - c * chi  # depth along the optical axis (body x)
+            if np.any(bx <= 1e-6):
+                return None
+            by = s * chi + c * d1  # body y: camera x
+            inv = 1.0 / bx
+            xn, yn = by * inv, d2 * inv
+            r = np.empty(8)
+            r[:4] = fx * (xn - norm[:, 0])
+            r[4:] = fy * (yn - norm[:, 1])
+            # Quotient rule on xn = by / bx and yn = bz / bx with d(bx, by, bz)/d(chi, y, z,
+            # psi) = (-c, s, 0), (-s, -c, 0), (0, 0, -1), (by, -bx, 0).
+            inv2 = inv * inv
+            jac[:4, 0] = fx * (s * bx + c * by) * inv2
+            jac[:4, 1] = fx * (s * by - c * bx) * inv2
+            jac[:4, 3] = -fx * (1.0 + xn * xn)
+            jac[4:, 0] = fy * c * d2 * inv2
+            jac[4:, 1] = fy * s * d2 * inv2
+            jac[4:, 2] = -fy * inv
+            jac[4:, 3] = -fy * yn * xn
+            return r, jac.copy()
+
+        first = residual(x)
+        if first is None:
+            return None
+        r, jac_x = first
+        cost = float(r @ r)
+        for _ in range(_GN_ITERATIONS):
+            try:
+                step = np.linalg.solve(jac_x.T @ jac_x, -(jac_x.T @ r))
+            except np.linalg.LinAlgError:
+                break
+            accepted = False
+            for _ in range(6):  # halve the step until the cost goes down
+                trial = residual(x + step)
+                if trial is not None and float(trial[0] @ trial[0]) <= cost:
+                    x = x + step
+                    r, jac_x = trial
+                    cost = float(r @ r)
+                    accepted = True
+                    break
+                step = step / 2.0
+            if not accepted or float(np.max(np.abs(step))) < _GN_TOLERANCE:
+                break
+        if not np.all(np.isfinite(x)):
+            return None
+        return State(float(x[0]), float(x[1]), float(x[2]), wrap_angle(float(x[3])))

@@ -1,0 +1,390 @@
+"""Synthetic underwater camera: a marker on a textured wall, seen from a known state.
+
+The wall is the target plane ``chi = 0``; the marker (with a white quiet zone one bit wide) is
+centred on the target origin. A pinhole sees a plane through a homography, so each frame is two
+``cv2.warpPerspective`` calls (wall, then marker into its bounding box), and, for a calibrated
+camera with distortion, one ``cv2.remap`` through a cached map.
+
+The underwater effects follow the usual image formation model of a lit scene in water,
+``I_c = J_c L t_c + B_c (1 - t_c)`` with ``t_c = exp(-beta_c d)``: ``J`` the wall's colour,
+``L`` the uneven light of a lamp beside the camera, ``d`` the distance along each ray, ``beta``
+per colour channel (red is absorbed first), ``B`` the colour of the backscatter haze; then a
+blur that grows with distance (forward scattering) and sensor noise. The smooth factors are
+computed on a coarse grid and interpolated, which keeps a 640x480 frame at a few milliseconds.
+
+Every random choice comes from ``numpy.random.default_rng(seed)``: the same state and seed give
+the same pixels, bit for bit.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from controller.config import Config
+from controller.errors import VisionError
+from controller.vision.camera import Camera, FloatArray
+from controller.vision.detector import get_dictionary
+from controller.vision.pose import marker_corners_target, state_to_camera_pose
+
+__all__ = ["BgrImage", "MarkerRenderer", "WaterModel"]
+
+BgrImage = NDArray[np.uint8]
+
+_WALL_PX = 1024
+_WALL_M_PER_PX = 0.004
+_GRID = (24, 18)
+_NOISE_PAD = 64
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class WaterModel:
+    """Parameters of the underwater effects (BGR channel order, as OpenCV images are).
+
+    Attributes:
+        attenuation_per_m: ``beta`` per channel, 1/m (coastal water: red first).
+        backscatter_bgr: colour of the haze that replaces the signal with distance, 0..255.
+        lamp_width_rad: angular width (sigma) of the lamp's spot.
+        lamp_floor: the light outside the spot, relative to its centre.
+        blur_px_per_m: Gaussian blur sigma per metre of distance (forward scattering).
+        noise_sigma: standard deviation of the sensor noise, digital numbers.
+    """
+
+    attenuation_per_m: tuple[float, float, float] = (0.08, 0.12, 0.45)
+    backscatter_bgr: tuple[float, float, float] = (120.0, 95.0, 35.0)
+    lamp_width_rad: float = 0.45
+    lamp_floor: float = 0.55
+    blur_px_per_m: float = 0.45
+    noise_sigma: float = 3.0
+
+    def scaled(self, turbidity: float, noise_sigma: float) -> WaterModel:
+        """The same water, ``turbidity`` times as murky, with ``noise_sigma``."""
+        return WaterModel(
+            attenuation_per_m=(
+                self.attenuation_per_m[0] * turbidity,
+                self.attenuation_per_m[1] * turbidity,
+                self.attenuation_per_m[2] * turbidity,
+            ),
+            backscatter_bgr=self.backscatter_bgr,
+            lamp_width_rad=self.lamp_width_rad,
+            lamp_floor=self.lamp_floor,
+            blur_px_per_m=self.blur_px_per_m * turbidity,
+            noise_sigma=noise_sigma,
+        )
+
+
+@functools.lru_cache(maxsize=4)
+def _wall_texture(seed: int) -> BgrImage:
+    """A concrete-like wall: smooth multi-scale noise in a muted colour, no sharp squares."""
+    rng = np.random.default_rng(seed)
+    acc = np.zeros((_WALL_PX, _WALL_PX), dtype=np.float32)
+    for cells, weight in ((8, 0.5), (32, 0.3), (128, 0.15), (512, 0.05)):
+        coarse = rng.standard_normal((cells, cells)).astype(np.float32)
+        acc += weight * cv2.resize(coarse, (_WALL_PX, _WALL_PX), interpolation=cv2.INTER_CUBIC)
+    acc = (acc - acc.mean()) / max(float(acc.std()), 1e-6)
+    base = np.array([118.0, 132.0, 140.0], dtype=np.float32)  # BGR: a grey-brown wall
+    wall = base[None, None, :] + 22.0 * acc[:, :, None]
+    return _u8(np.clip(wall, 0, 255))
+
+
+def _u8(image: object) -> BgrImage:
+    return np.asarray(image, dtype=np.uint8)
+
+
+def _marker_levels(dictionary: str, marker_id: int) -> list[tuple[int, BgrImage]]:
+    """The marker with a one-bit white quiet zone at several resolutions: ``(bit_px, image)``."""
+    dic = get_dictionary(dictionary)
+    n_codes = int(dic.bytesList.shape[0])
+    if not 0 <= marker_id < n_codes:
+        raise VisionError(f"marker id {marker_id} is not in {dictionary} (ids 0..{n_codes - 1})")
+    bits = int(dic.markerSize) + 2
+    levels = []
+    for bit_px in (32, 16, 8, 4, 2):
+        img = cv2.aruco.generateImageMarker(dic, marker_id, bits * bit_px, borderBits=1)
+        img = cv2.copyMakeBorder(
+            img, bit_px, bit_px, bit_px, bit_px, cv2.BORDER_CONSTANT, value=255
+        )
+        levels.append((bit_px, _u8(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))))
+    return levels
+
+
+def _plane_homography(k: FloatArray, r_ct: FloatArray, t_ct: FloatArray) -> FloatArray:
+    """``pixel ~ H @ (y, z, 1)`` for points ``(0, y, z)`` of the target plane."""
+    return k @ np.column_stack([r_ct[:, 1], r_ct[:, 2], t_ct])
+
+
+def _texture_to_plane(m_per_px: float, y0: float, z0: float) -> FloatArray:
+    """``(y, z, 1) = S @ (col, row, 1)``: pixel centres of a texture whose top-left edge is at
+    ``(y0, z0)``."""
+    return np.array(
+        [[m_per_px, 0.0, y0 + 0.5 * m_per_px], [0.0, m_per_px, z0 + 0.5 * m_per_px], [0, 0, 1]],
+        dtype=np.float64,
+    )
+
+
+class MarkerRenderer:
+    """Renders BGR frames of one marker from a vehicle state.
+
+    Attributes are fixed at construction; :meth:`render` is pure given ``(x, seed)``.
+    """
+
+    def __init__(
+        self,
+        camera: Camera,
+        *,
+        dictionary: str,
+        marker_id: int,
+        half_width: float,
+        half_height: float,
+        effects: bool = True,
+        water: WaterModel | None = None,
+        texture_seed: int = 0,
+    ) -> None:
+        """A renderer for ``camera`` and one marker ``2 half_width x 2 half_height`` m.
+
+        Raises:
+            VisionError: on an unknown dictionary or an id outside it.
+        """
+        self._camera = camera
+        self._half = (half_width, half_height)
+        self._effects = effects
+        self._water = water if water is not None else WaterModel()
+        self._wall = _wall_texture(texture_seed)
+        self._levels = _marker_levels(dictionary, marker_id)
+        self._corners_t = marker_corners_target(half_width, half_height)
+        self._bits = (self._levels[0][1].shape[1] // self._levels[0][0]) - 2
+        self._distort_map, self._canvas, self._offset = self._distortion_setup(camera)
+        self._k_ideal = camera.matrix.copy()
+        self._k_ideal[0, 2] += self._offset[0]
+        self._k_ideal[1, 2] += self._offset[1]
+        self._grid_dirs = self._ray_grid()
+        self._noise_bank: NDArray[np.float32] | None = None
+
+    @classmethod
+    def from_config(cls, cfg: Config, camera: Camera) -> MarkerRenderer:
+        """The renderer of ``[target]``'s marker with the ``[vision]`` effects settings."""
+        vis = cfg.vision
+        return cls(
+            camera,
+            dictionary=cfg.target.dictionary,
+            marker_id=cfg.target.marker_id,
+            half_width=cfg.target.half_width,
+            half_height=cfg.target.half_height,
+            effects=vis.effects,
+            water=WaterModel().scaled(vis.turbidity, vis.noise_sigma),
+        )
+
+    @property
+    def camera(self) -> Camera:
+        """The camera it renders for."""
+        return self._camera
+
+    def corners(self, x: Sequence[float]) -> FloatArray:
+        """The exact image corners ``(4, 2)`` of the marker at state ``x`` (ArUco order).
+
+        Raises:
+            VisionError: when a corner is behind the camera.
+        """
+        r_ct, t_ct = state_to_camera_pose(x)
+        return self._camera.project(self._corners_t @ r_ct.T + t_ct)
+
+    def render(self, x: Sequence[float], *, seed: int = 0) -> tuple[BgrImage, FloatArray]:
+        """The frame seen from state ``x`` and the exact marker corners ``(4, 2)`` in it.
+
+        A corner behind the camera is ``nan``; a corner outside the image is where it would be.
+
+        Raises:
+            VisionError: when the state is on or behind the marker plane (``chi >= 0``).
+        """
+        if not float(x[0]) < 0.0:
+            raise VisionError(
+                f"cannot render from chi = {float(x[0])}: the camera must be at chi < 0"
+            )
+        r_ct, t_ct = state_to_camera_pose(x)
+        corners_cam = self._corners_t @ r_ct.T + t_ct
+        corners = np.full((4, 2), np.nan)
+        ahead = corners_cam[:, 2] > 0.0
+        if np.any(ahead):
+            corners[ahead] = self._camera.project(corners_cam[ahead])
+        w, h = self._canvas
+        img = self._render_plane(r_ct, t_ct, (w, h))
+        rng = np.random.default_rng(seed)
+        if self._effects:
+            img = self._water_effects(img, r_ct, t_ct, x, rng)
+        if self._distort_map is not None:
+            map_x, map_y = self._distort_map
+            img = _u8(
+                cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            )
+        return np.ascontiguousarray(img), corners
+
+    # -- geometry -------------------------------------------------------------------------------
+
+    def _distortion_setup(
+        self, camera: Camera
+    ) -> tuple[
+        tuple[NDArray[np.float32], NDArray[np.float32]] | None, tuple[int, int], tuple[int, int]
+    ]:
+        """For a distorted camera: where each output pixel lies in an ideal (pinhole) canvas.
+
+        The canvas is larger than the image where the distortion pulls outside content in.
+        """
+        if not camera.distorted:
+            return None, (camera.width, camera.height), (0, 0)
+        us, vs = np.meshgrid(
+            np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64)
+        )
+        pts = np.stack([us.ravel(), vs.ravel()], axis=1).reshape(-1, 1, 2)
+        ideal = cv2.undistortPoints(pts, camera.matrix, camera.dist_coeffs, P=camera.matrix)
+        ideal = np.asarray(ideal, dtype=np.float64).reshape(camera.height, camera.width, 2)
+        if not np.all(np.isfinite(ideal)):
+            raise VisionError(f"{camera.source or 'camera'}: distortion cannot be inverted")
+        lo = np.floor(ideal.reshape(-1, 2).min(axis=0)) - 2
+        hi = np.ceil(ideal.reshape(-1, 2).max(axis=0)) + 2
+        off_x, off_y = int(max(0.0, -lo[0])), int(max(0.0, -lo[1]))
+        size = (int(max(hi[0], camera.width)) + off_x, int(max(hi[1], camera.height)) + off_y)
+        if size[0] > 4 * camera.width or size[1] > 4 * camera.height:
+            raise VisionError(f"{camera.source or 'camera'}: distortion too strong to render")
+        map_x = (ideal[:, :, 0] + off_x).astype(np.float32)
+        map_y = (ideal[:, :, 1] + off_y).astype(np.float32)
+        return (map_x, map_y), size, (off_x, off_y)
+
+    def _render_plane(self, r_ct: FloatArray, t_ct: FloatArray, size: tuple[int, int]) -> BgrImage:
+        h_plane = _plane_homography(self._k_ideal, r_ct, t_ct)
+        half_wall = _WALL_PX * _WALL_M_PER_PX / 2.0
+        h_wall = h_plane @ _texture_to_plane(_WALL_M_PER_PX, -half_wall, -half_wall)
+        img = _u8(
+            cv2.warpPerspective(
+                self._wall, h_wall, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+            )
+        )
+        self._mask_sky(img, r_ct)
+        # The marker with its quiet zone: (bits + 2) cells of the marker's own cell size.
+        hw, hh = self._half
+        qw, qh = hw * (self._bits + 2) / self._bits, hh * (self._bits + 2) / self._bits
+        quad = np.array([[0.0, -qw, -qh], [0.0, qw, -qh], [0.0, qw, qh], [0.0, -qw, qh]])
+        quad_cam = quad @ r_ct.T + t_ct
+        if np.any(quad_cam[:, 2] <= 1e-6):
+            return img
+        quad_px = self._k_ideal[:2, :2] @ (quad_cam[:, :2] / quad_cam[:, 2:]).T
+        quad_px = quad_px.T + self._k_ideal[:2, 2]
+        x0, y0 = np.floor(quad_px.min(axis=0)).astype(int) - 1
+        x1, y1 = np.ceil(quad_px.max(axis=0)).astype(int) + 2
+        x0, y0 = max(int(x0), 0), max(int(y0), 0)
+        x1, y1 = min(int(x1), size[0]), min(int(y1), size[1])
+        if x1 <= x0 or y1 <= y0:
+            return img
+        span_px = float(np.max(np.linalg.norm(quad_px - quad_px[[1, 2, 3, 0]], axis=1)))
+        tex = self._pick_level(span_px)
+        m_per_px_y = 2.0 * qw / tex.shape[1]
+        m_per_px_z = 2.0 * qh / tex.shape[0]
+        s_tex = _texture_to_plane(m_per_px_y, -qw, -qh)
+        s_tex[1, 1] = m_per_px_z
+        s_tex[1, 2] = -qh + 0.5 * m_per_px_z
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        h_tex = shift @ h_plane @ s_tex
+        roi = np.ascontiguousarray(img[y0:y1, x0:x1])
+        roi = _u8(
+            cv2.warpPerspective(
+                tex,
+                h_tex,
+                (x1 - x0, y1 - y0),
+                dst=roi,
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_TRANSPARENT,
+            )
+        )
+        img[y0:y1, x0:x1] = roi  # BORDER_TRANSPARENT left the wall outside the marker
+        return img
+
+    def _pick_level(self, span_px: float) -> BgrImage:
+        """The coarsest marker image still at least as fine as the image (no aliasing)."""
+        for _, tex in reversed(self._levels):
+            if tex.shape[1] >= span_px:
+                return tex
+        return self._levels[0][1]
+
+    def _mask_sky(self, img: BgrImage, r_ct: FloatArray) -> None:
+        """Columns whose rays never meet the wall (the camera is level, so a ray's component
+        along chi depends on its column only) show open water, not a mirrored wall."""
+        k = self._k_ideal
+        cols = (np.arange(img.shape[1], dtype=np.float64) - k[0, 2]) / k[0, 0]
+        # chi component of the camera ray (col, *, 1): row 0 of R_tc = column 0 of R_ct.
+        along = r_ct[0, 0] * cols + r_ct[2, 0]
+        bad = along <= 1e-3
+        if np.any(bad):
+            img[:, bad] = np.array(self._water.backscatter_bgr, dtype=np.float64).astype(np.uint8)
+
+    def _ray_grid(self) -> FloatArray:
+        """Unit camera rays on a coarse grid over the canvas, shape ``(gh, gw, 3)``."""
+        gw, gh = _GRID
+        w, h = self._canvas
+        k = self._k_ideal
+        us = np.linspace(-0.5, w - 0.5, gw)
+        vs = np.linspace(-0.5, h - 0.5, gh)
+        uu, vv = np.meshgrid(us, vs)
+        rays = np.stack([(uu - k[0, 2]) / k[0, 0], (vv - k[1, 2]) / k[1, 1], np.ones_like(uu)], -1)
+        norms: FloatArray = rays / np.linalg.norm(rays, axis=-1, keepdims=True)
+        return norms
+
+    # -- water ----------------------------------------------------------------------------------
+
+    def _water_effects(
+        self,
+        img: BgrImage,
+        r_ct: FloatArray,
+        t_ct: FloatArray,
+        x: Sequence[float],
+        rng: np.random.Generator,
+    ) -> BgrImage:
+        water = self._water
+        w, h = img.shape[1], img.shape[0]
+        rays_t = self._grid_dirs @ r_ct  # rows: ray directions in the target frame
+        along = rays_t[:, :, 0]
+        chi = float(x[0])
+        with np.errstate(divide="ignore"):
+            dist = np.where(along > 1e-3, -chi / np.maximum(along, 1e-3), 50.0)
+        dist = np.minimum(dist, 50.0)
+        lamp_axis = np.array([rng.normal(0.0, 0.08), rng.normal(0.05, 0.08), 1.0])
+        lamp_axis /= np.linalg.norm(lamp_axis)
+        cos_off = np.clip(self._grid_dirs @ lamp_axis, -1.0, 1.0)
+        off = np.arccos(cos_off)
+        spot = water.lamp_floor + (1.0 - water.lamp_floor) * np.exp(
+            -0.5 * (off / water.lamp_width_rad) ** 2
+        )
+        exposure = 0.95 * math.exp(rng.normal(0.0, 0.04))
+        light = exposure * spot
+        beta = np.array(water.attenuation_per_m)
+        trans = np.exp(-dist[:, :, None] * beta[None, None, :])
+        haze_var = 1.0 + rng.normal(0.0, 0.05)
+        gain = (light[:, :, None] * trans).astype(np.float32)
+        offset = (np.array(water.backscatter_bgr) * haze_var * (1.0 - trans)).astype(np.float32)
+        gain_full = cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR)
+        offset_full = cv2.resize(offset, (w, h), interpolation=cv2.INTER_LINEAR)
+        d_centre = float(np.linalg.norm(t_ct))
+        sigma = 0.35 + water.blur_px_per_m * d_centre
+        blurred = cv2.GaussianBlur(img, (0, 0), sigma)
+        if water.noise_sigma > 0:
+            offset_full = cv2.scaleAdd(self._noise(w, h, rng), water.noise_sigma, offset_full)
+        out = cv2.multiply(blurred, gain_full, dtype=cv2.CV_32F)
+        cv2.add(out, offset_full, dst=out)
+        # convertScaleAbs saturates at 255 but takes |v|: clip the (noisy) negatives first.
+        return np.asarray(cv2.convertScaleAbs(cv2.max(out, 0.0)), dtype=np.uint8)
+
+    def _noise(self, w: int, h: int, rng: np.random.Generator) -> NDArray[np.float32]:
+        """Unit Gaussian sensor noise ``(h, w, 3)``: a window of a fixed bank at a seeded
+        offset (a fresh draw per pixel would cost more than the rest of the frame)."""
+        bank = self._noise_bank
+        if bank is None or bank.shape[0] < h + _NOISE_PAD or bank.shape[1] < w + _NOISE_PAD:
+            bank_rng = np.random.default_rng(0x5EED)
+            shape = (h + _NOISE_PAD, w + _NOISE_PAD, 3)
+            bank = bank_rng.standard_normal(shape, dtype=np.float32)
+            self._noise_bank = bank
+        dy, dx = (int(v) for v in rng.integers(0, _NOISE_PAD, size=2))
+        return bank[dy : dy + h, dx : dx + w]

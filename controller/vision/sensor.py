@@ -1,0 +1,224 @@
+"""The vision tracking algorithm (VTA) as one object: frame in, measured state out.
+
+:class:`VisionSensor` is what the simulation (``sim --vision``), the replay and the live service
+call at a trigger instant. Faults in the data are outcomes, not exceptions: a frame that cannot
+be decoded, a marker that is not in view, or an estimate that fails a sanity check give a
+:class:`~controller.records.Measurement` with ``state=None`` and a ``reason``:
+
+- ``"target_lost"``: the configured marker id is not in the frame;
+- ``"bad_frame: ..."``: the frame cannot be decoded, or its size is not the camera's;
+- ``"rejected: ..."``: the pose is out of range (``chi >= 0`` or farther than
+  ``1.2 * limits.range_max``), its corner reprojection error exceeds
+  ``vision.max_reprojection_px``, or it lies more than ``vision.max_jump_m`` from the prior.
+
+The observation (corners, the pose they imply, reprojection error) is kept on a rejected
+measurement so that the rejection can be audited. Only a bad configuration (unknown dictionary,
+calibration file missing a field, marker id outside the dictionary) raises, at construction.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+
+from controller.config import Config
+from controller.errors import VisionError
+from controller.records import Frame, MarkerObservation, Measurement, State
+from controller.vision.camera import Camera, FloatArray
+from controller.vision.detector import MarkerDetector, decode_frame, get_dictionary
+from controller.vision.pose import PoseEstimate, PoseEstimator, state_distance
+from controller.vision.render import BgrImage, MarkerRenderer
+
+__all__ = ["RANGE_MARGIN", "VisionSensor"]
+
+RANGE_MARGIN = 1.2
+"""An estimate farther than ``RANGE_MARGIN * limits.range_max`` from the marker is rejected."""
+
+
+class VisionSensor:
+    """Decode, detect and estimate for one camera and one marker; render for the simulation.
+
+    Build it once per run from a :class:`~controller.config.Config`; every method is then a
+    pure function of its arguments (no state is carried between calls).
+    """
+
+    def __init__(self, cfg: Config) -> None:
+        """Camera from ``[camera]``, marker from ``[target]``, checks from ``[vision]`` and
+        ``[limits] range_max``.
+
+        Raises:
+            VisionError: when the dictionary is unknown, the marker id is not in it, or the
+                calibration file is missing, unreadable or lacks a field.
+        """
+        self._cfg = cfg
+        self._camera = Camera.from_config(cfg)
+        self._detector = MarkerDetector(
+            cfg.target.dictionary, refine_subpixel=cfg.vision.refine_subpixel
+        )
+        n_codes = int(get_dictionary(cfg.target.dictionary).bytesList.shape[0])
+        if cfg.target.marker_id >= n_codes:
+            raise VisionError(
+                f"[target] marker_id: {cfg.target.marker_id} is not in {cfg.target.dictionary} "
+                f"(ids 0..{n_codes - 1})"
+            )
+        self._estimator = PoseEstimator.from_config(cfg, self._camera)
+        self._renderer: MarkerRenderer | None = None
+        self._max_range = RANGE_MARGIN * cfg.limits.range_max
+
+    @property
+    def camera(self) -> Camera:
+        """The camera model in use."""
+        return self._camera
+
+    @property
+    def detector(self) -> MarkerDetector:
+        """The marker detector in use."""
+        return self._detector
+
+    @property
+    def estimator(self) -> PoseEstimator:
+        """The pose estimator in use."""
+        return self._estimator
+
+    @property
+    def renderer(self) -> MarkerRenderer:
+        """The synthetic camera (built on first use: the live service never needs it)."""
+        if self._renderer is None:
+            self._renderer = MarkerRenderer.from_config(self._cfg, self._camera)
+        return self._renderer
+
+    def from_frame(self, frame: Frame, prior: State | None) -> Measurement:
+        """The VTA on one frame: decode, detect the target marker, estimate, check.
+
+        Args:
+            frame: a compressed (``jpeg``/``png``) or raw (``mono8``/``bgr8``/``rgb8``) frame.
+            prior: the scheduler's predicted state, used to resolve the IPPE ambiguity and to
+                reject jumps; ``None`` at the first trigger.
+
+        Returns:
+            The measurement; ``vta_ms`` is the wall time of decode + detect + pose.
+        """
+        start = time.perf_counter()
+        try:
+            gray = decode_frame(frame)
+        except VisionError as err:
+            return Measurement(state=None, reason=f"bad_frame: {err}", vta_ms=_ms(start))
+        cam = self._camera
+        if gray.shape != (cam.height, cam.width):
+            return Measurement(
+                state=None,
+                reason=(
+                    f"bad_frame: frame {frame.stamp_ns} is {gray.shape[1]}x{gray.shape[0]}, "
+                    f"the camera is {cam.width}x{cam.height}"
+                ),
+                vta_ms=_ms(start),
+            )
+        return self._measure(gray, prior, start)
+
+    def from_image(self, image: BgrImage, prior: State | None) -> Measurement:
+        """The VTA on an already decoded grey or BGR image of the camera's size.
+
+        Raises:
+            VisionError: when the image is not 8-bit or not the camera's size.
+        """
+        start = time.perf_counter()
+        cam = self._camera
+        if image.shape[:2] != (cam.height, cam.width):
+            size = f"{image.shape[1]}x{image.shape[0]}"
+            raise VisionError(f"image is {size}, the camera is {cam.width}x{cam.height}")
+        return self._measure(image, prior, start)
+
+    def render(self, x_true: State, *, seed: int, stamp_ns: int) -> tuple[Frame, FloatArray]:
+        """The synthetic camera's JPEG frame at the true state, and the exact marker corners.
+
+        Args:
+            x_true: the vehicle's true state (``chi < 0``).
+            seed: seeds the underwater effects; same state and seed give the same bytes.
+            stamp_ns: the frame's stamp.
+
+        Returns:
+            ``(frame, corners)`` with ``corners`` of shape ``(4, 2)`` in ArUco order (pixels).
+
+        Raises:
+            VisionError: when ``x_true`` is on or behind the marker plane.
+        """
+        image, corners = self.renderer.render(x_true, seed=seed)
+        ok, buf = cv2.imencode(
+            ".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, self._cfg.vision.jpeg_quality]
+        )
+        if not ok:
+            raise VisionError(f"cannot encode the rendered frame {stamp_ns} as JPEG")
+        frame = Frame(stamp_ns=stamp_ns, encoding="jpeg", data=buf.tobytes(), frame_id="camera")
+        return frame, corners
+
+    def measure_true(
+        self, x_true: State, prior: State | None, *, seed: int, stamp_ns: int
+    ) -> Measurement:
+        """Render the frame at ``x_true`` and run the VTA on it (``sim --vision``).
+
+        Raises:
+            VisionError: when ``x_true`` is on or behind the marker plane.
+        """
+        frame, _ = self.render(x_true, seed=seed, stamp_ns=stamp_ns)
+        return self.from_frame(frame, prior)
+
+    def _measure(self, image: BgrImage, prior: State | None, start: float) -> Measurement:
+        detections = self._detector.detect(image, (self._cfg.target.marker_id,))
+        if not detections:
+            return Measurement(state=None, reason="target_lost", vta_ms=_ms(start))
+        best: tuple[PoseEstimate, FloatArray] | None = None
+        for det in detections:  # a marker id seen twice: keep the better of the two
+            est = self._estimator.estimate(det.corners_px, prior)
+            if est is not None and (best is None or _better(est, best[0], prior)):
+                best = (est, det.corners_px)
+        if best is None:
+            return Measurement(
+                state=None, reason="rejected: no pose solution for the corners", vta_ms=_ms(start)
+            )
+        est, corners = best
+        state = est.chosen.state
+        observation = MarkerObservation(
+            marker_id=self._cfg.target.marker_id,
+            corners_px=tuple((float(u), float(v)) for u, v in corners),
+            state=state,
+            reprojection_error_px=est.chosen.reprojection_error_px,
+        )
+        reason = self.check(state, est.chosen.reprojection_error_px, prior)
+        return Measurement(
+            state=None if reason else state,
+            reason=reason,
+            vta_ms=_ms(start),
+            observation=observation,
+        )
+
+    def check(self, state: State, reprojection_px: float, prior: State | None) -> str | None:
+        """The sanity checks on an estimate: ``None`` when it passes, else the ``"rejected:
+        ..."`` reason (range first, then reprojection error, then the jump from ``prior``)."""
+        distance = math.dist(state[:3], (0.0, 0.0, 0.0))
+        if state.chi >= 0.0 or distance > self._max_range:
+            return (
+                f"rejected: out of range (chi {state.chi:.3f} m, distance {distance:.3f} m, "
+                f"limit chi < 0 and distance <= {self._max_range:.3f} m)"
+            )
+        limit_px = self._cfg.vision.max_reprojection_px
+        if not reprojection_px <= limit_px:
+            return f"rejected: reprojection error {reprojection_px:.3f} px > {limit_px} px"
+        if prior is not None:
+            jump = math.dist(state[:3], prior[:3])
+            if jump > self._cfg.vision.max_jump_m:
+                return (
+                    f"rejected: jump {jump:.3f} m from the prior > {self._cfg.vision.max_jump_m} m"
+                )
+        return None
+
+
+def _better(a: PoseEstimate, b: PoseEstimate, prior: State | None) -> bool:
+    if prior is None:
+        return a.chosen.reprojection_error_px < b.chosen.reprojection_error_px
+    return state_distance(a.chosen.state, prior) < state_distance(b.chosen.state, prior)
+
+
+def _ms(start: float) -> float:
+    return (time.perf_counter() - start) * 1e3
