@@ -92,6 +92,9 @@ class ModelConfig:
     solver: ``sqp`` (sqpmethod + qrqp, single shooting), ``fatrop`` (structure-exploiting
     interior point, multiple shooting), ``ipopt``, or ``auto`` (sqp up to horizon 10, else
     fatrop). ``jit`` compiles the problem's functions to C at start-up (needs a C compiler).
+    ``observer`` estimates the slowly varying disturbance (the current) from the prediction
+    residual at each trigger, with gain ``observer_gain``, and predicts with it (offset-free
+    MPC); off, the predictions use eq. 3 alone, as the paper does.
     """
 
     dt: float = 0.15
@@ -99,9 +102,13 @@ class ModelConfig:
     tightening_cap: float = math.inf
     solver: str = "auto"
     jit: bool = False
+    observer: bool = True
+    observer_gain: float = 0.5
 
     def __post_init__(self) -> None:
         _positive("model", "dt", self.dt)
+        if not 0.0 < self.observer_gain <= 1.0:
+            raise _err("model", "observer_gain", f"must be in (0, 1], got {self.observer_gain}")
         if self.solver not in OCP_SOLVERS:
             raise _err("model", "solver", f"must be one of {OCP_SOLVERS}, got {self.solver!r}")
         if not 2 <= self.horizon <= 200:
@@ -235,6 +242,7 @@ class TriggerConfig:
     w_bar: float = 0.0075
     epsilon0: float = 1.0
     d_max: int = 0
+    tolerance: float = 0.02
     adapt_w: bool = True
     w_safety: float = 2.0
     w_window: int = 10
@@ -248,6 +256,7 @@ class TriggerConfig:
             raise _err("trigger", "period", f"must be at least 1, got {self.period}")
         _non_negative("trigger", "w_bar", self.w_bar)
         _positive("trigger", "epsilon0", self.epsilon0)
+        _non_negative("trigger", "tolerance", self.tolerance)
         if self.w_safety < 1.0:
             raise _err("trigger", "w_safety", f"must be >= 1, got {self.w_safety}")
         if self.w_window < 1:
@@ -358,11 +367,11 @@ def _endpoints(key: str, values: tuple[str, ...]) -> None:
 class ZenohConfig:
     """Zenoh session settings.
 
-    ``config`` names a Zenoh JSON5 file used as the base; the keys here override what they set
-    (``listen``/``connect`` only when non-empty). Multicast scouting is on only when
-    ``scouting`` is true, whatever the file says. TLS: ``tls_root_ca`` is the CA that signs
-    every certificate; ``tls_certificate``/``tls_private_key`` are this node's own pair, used
-    both to listen and to connect; ``tls_mtls`` makes a listener require, and a connector
+    ``config`` names a Zenoh JSON5 file used as the base; ``mode`` always comes from here,
+    ``listen``/``connect`` override the file only when non-empty, and multicast scouting is on
+    only when ``scouting`` is true, whatever the file says. TLS: ``tls_root_ca`` is the CA that
+    signs every certificate; ``tls_certificate``/``tls_private_key`` are this node's own pair,
+    used both to listen and to connect; ``tls_mtls`` makes a listener require, and a connector
     present, a client certificate. ``acl`` names a JSON5 file with an ``access_control``
     section (Zenoh 1.x). Relative paths are taken from the config file's folder.
     """
@@ -421,7 +430,8 @@ class MavlinkConfig:
     """Vehicle link settings (ArduSub over MAVLink 2; see ``bridge/mavlink/README.md``).
 
     ``url`` is the adapter's pymavlink connection string (``udpin:``, ``udpout:``, ``tcp:``,
-    ``tcpin:``, or a serial ``/dev/ttyACM0,115200`` or ``serial:/dev/ttyACM0,115200``); ``sim_url`` is the one ``vehicle-sim`` uses. The
+    ``tcpin:``, or a serial ``/dev/ttyACM0,115200`` or ``serial:/dev/ttyACM0,115200``);
+    ``sim_url`` is the one ``vehicle-sim`` uses. The
     adapter speaks as ``system_id``/``component_id`` (a GCS: ArduSub's ``SYSID_MYGCS`` /
     ``MAV_GCS_SYSID`` must match ``system_id``) to the autopilot ``target_system`` /
     ``target_component``. ``command`` picks ``guided`` (``SET_POSITION_TARGET_LOCAL_NED`` in

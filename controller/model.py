@@ -44,12 +44,20 @@ def step(x: FloatArray, v: FloatArray, dt: float) -> FloatArray:
     return np.array(f_nominal(x, v, dt), dtype=np.float64)
 
 
-def rollout(x0: FloatArray, inputs: FloatArray, dt: float) -> FloatArray:
-    """Nominal predictions ``x(0..n)`` for ``inputs`` of shape ``(n, 3)``; shape ``(n + 1, 4)``."""
+def rollout(
+    x0: FloatArray, inputs: FloatArray, dt: float, bias: FloatArray | None = None
+) -> FloatArray:
+    """Predictions ``x(0..n)`` for ``inputs`` of shape ``(n, 3)``; shape ``(n + 1, 4)``.
+
+    ``bias`` is a per-sample additive disturbance estimate (eq. 6 with ``w`` replaced by its
+    estimate); ``None`` is the nominal model of eq. 3.
+    """
     out = np.empty((inputs.shape[0] + 1, 4))
     out[0] = x0
     for j, v in enumerate(inputs):
         out[j + 1] = step(out[j], v, dt)
+        if bias is not None:
+            out[j + 1] += bias
     return out
 
 

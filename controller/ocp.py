@@ -198,24 +198,27 @@ class Ocp:
         x0 = ca.SX.sym("x0", 4)
         goal = ca.SX.sym("goal", 4)
         radii = ca.SX.sym("radii", n + 1)
+        bias = ca.SX.sym("bias", 4)
         x = x0
         cost: Any = 0
         g: list[Any] = []
         for j in range(n):
             vj = v[3 * j : 3 * j + 3]
             cost += self._stage_cost(x, vj, goal)
-            x = ca.vertcat(*f_nominal(x, vj, self.dt, cos=ca.cos, sin=ca.sin))
+            x = ca.vertcat(*f_nominal(x, vj, self.dt, cos=ca.cos, sin=ca.sin)) + bias
             g += self._stage_constraints(x, radii[j + 1])
         e = x - goal
         cost += ca.bilin(ca.DM(self.p), e, e)
-        self._ss = {"x": v, "p": ca.vertcat(x0, goal, radii), "f": cost, "g": ca.vertcat(*g)}
-        self._eval = ca.Function("ocp_eval", [v, x0, goal, radii], [cost, ca.vertcat(*g)])
+        params = ca.vertcat(x0, goal, radii, bias)
+        self._ss = {"x": v, "p": params, "f": cost, "g": ca.vertcat(*g)}
+        self._eval = ca.Function("ocp_eval", [v, x0, goal, radii, bias], [cost, ca.vertcat(*g)])
 
     def _build_multiple_shooting(self) -> dict[str, Any]:
         n = self.horizon
         x0 = ca.SX.sym("x0", 4)
         goal = ca.SX.sym("goal", 4)
         radii = ca.SX.sym("radii", n + 1)
+        bias = ca.SX.sym("bias", 4)
         xs = [ca.SX.sym(f"x{j}", 4) for j in range(n + 1)]
         vs = [ca.SX.sym(f"v{j}", 3) for j in range(n)]
         # fatrop's structure detection wants, per stage k: the gap x_(k+1) - f(x_k, u_k), then
@@ -226,9 +229,8 @@ class Ocp:
         for j in range(n):
             w += [xs[j], vs[j]]
             cost += self._stage_cost(xs[j], vs[j], goal)
-            g.append(
-                xs[j + 1] - ca.vertcat(*f_nominal(xs[j], vs[j], self.dt, cos=ca.cos, sin=ca.sin))
-            )
+            nxt = ca.vertcat(*f_nominal(xs[j], vs[j], self.dt, cos=ca.cos, sin=ca.sin)) + bias
+            g.append(xs[j + 1] - nxt)
             if j == 0:
                 g.append(xs[0] - x0)
             else:
@@ -239,7 +241,7 @@ class Ocp:
         cost += ca.bilin(ca.DM(self.p), e, e)
         return {
             "x": ca.vertcat(*w),
-            "p": ca.vertcat(x0, goal, radii),
+            "p": ca.vertcat(x0, goal, radii, bias),
             "f": cost,
             "g": ca.vertcat(*g),
         }
@@ -285,12 +287,12 @@ class Ocp:
         # bounds are constants, and the returned inputs are re-simulated and their tightened
         # constraints evaluated inside the same call.
         w0 = ca.MX.sym("w0", self._nw)
-        p = ca.MX.sym("p", 8 + n + 1)
+        p = ca.MX.sym("p", 8 + n + 1 + 4)
         lam_x = ca.MX.sym("lam_x", self._nw)
         lam_g = ca.MX.sym("lam_g", self._ng)
         res = fast(x0=w0, p=p, lam_x0=lam_x, lam_g0=lam_g, **self._bounds)
         inputs = self._inputs_expr(res["x"])
-        cost, g = self._eval(inputs, p[0:4], p[4:8], p[8:])
+        cost, g = self._eval(inputs, p[0:4], p[4:8], p[8 : 9 + n], p[9 + n :])
         box = ca.mmax(ca.fabs(ca.reshape(inputs, 3, n)) - ca.repmat(ca.DM(self.u_bound), 1, n))
         viol = ca.fmax(0, ca.fmax(-ca.mmin(g), box))
         self._fast_raw = fast
@@ -349,10 +351,10 @@ class Ocp:
             lam_g[: per * (n - m)] = self._lam_g[per * m : per * n]
         self._lam_g = lam_g
 
-    def _primal_guess(self, x0: FloatArray) -> FloatArray:
+    def _primal_guess(self, x0: FloatArray, bias: FloatArray | None = None) -> FloatArray:
         if not self.multiple_shooting:
             return self._v_guess.ravel()
-        xs = rollout(x0, self._v_guess, self.dt)
+        xs = rollout(x0, self._v_guess, self.dt, bias)
         w = np.empty(self._nw)
         for j in range(self.horizon):
             w[7 * j : 7 * j + 4] = xs[j]
@@ -367,33 +369,44 @@ class Ocp:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(
-        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray, *, tightened: bool = True
+        self,
+        x0: FloatArray,
+        goal: FloatArray,
+        inputs: FloatArray,
+        *,
+        tightened: bool = True,
+        bias: FloatArray | None = None,
     ) -> tuple[float, FloatArray]:
         """Cost and constraint values ``(N, 7)`` of ``inputs`` applied from ``x0``.
 
         With ``tightened=False`` the constraints are those of the visible set itself.
         """
         radii = self.radii if tightened else np.zeros_like(self.radii)
-        cost, g = self._eval(inputs.ravel(), x0, goal, radii)
+        b = np.zeros(4) if bias is None else bias
+        cost, g = self._eval(inputs.ravel(), x0, goal, radii, b)
         return float(cost), np.asarray(g, dtype=np.float64).reshape(self.horizon, N_CONSTRAINTS)
 
     def _violation(
-        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray
+        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray, bias: FloatArray | None = None
     ) -> tuple[float, float]:
-        cost, g = self.evaluate(x0, goal, inputs)
+        cost, g = self.evaluate(x0, goal, inputs, bias=bias)
         box = float(np.max(np.abs(inputs) - self.u_bound[None, :]))
         return cost, max(0.0, -float(g.min()), box)
 
     # ------------------------------------------------------------------ solving
-    def solve(self, x0: FloatArray, goal: FloatArray) -> OcpSolution:
+    def solve(
+        self, x0: FloatArray, goal: FloatArray, bias: FloatArray | None = None
+    ) -> OcpSolution:
         """Solve from the measured state ``x0`` to ``goal``, warm-started; falls back to IPOPT.
 
+        ``bias`` is the per-sample disturbance estimate the predictions include (default 0).
         Never raises on a numerical failure: the solution's ``success`` and ``status`` say so.
         """
         x0 = np.asarray(x0, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
-        p = np.concatenate([x0, goal, self.radii])
-        w0 = self._primal_guess(x0)
+        b = np.zeros(4) if bias is None else np.asarray(bias, dtype=np.float64)
+        p = np.concatenate([x0, goal, self.radii, b])
+        w0 = self._primal_guess(x0, b)
         inputs: FloatArray
         try:
             v, lam_x, lam_g, cost_dm, viol_dm = self._fast(w0, p, self._lam_x, self._lam_g)
@@ -413,7 +426,7 @@ class Ocp:
             w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]
             iters = int(stats.get("iter_count", -1))
             inputs = self._inputs_of(np.asarray(w, dtype=np.float64).ravel())
-            cost, viol = self._violation(x0, goal, inputs)
+            cost, viol = self._violation(x0, goal, inputs, b)
             solver = "ipopt"
             if stats.get("success", False) and viol <= FEASIBILITY_TOL and math.isfinite(cost):
                 status = "fallback_ipopt" if self.solver_name != "ipopt" else "solve_succeeded"
@@ -428,7 +441,7 @@ class Ocp:
             self.reset()
         return OcpSolution(
             inputs=inputs.copy(),
-            states=rollout(x0, inputs, self.dt),
+            states=rollout(x0, inputs, self.dt, b),
             cost=cost,
             status=status,
             success=success,
@@ -441,7 +454,7 @@ class Ocp:
         """IPOPT alone, from a cold start: the independent reference for tests and the bench."""
         x0 = np.asarray(x0, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
-        p = np.concatenate([x0, goal, self.radii])
+        p = np.concatenate([x0, goal, self.radii, np.zeros(4)])
         saved = self._v_guess
         self._v_guess = np.zeros((self.horizon, 3))
         w0 = self._primal_guess(x0)

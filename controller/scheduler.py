@@ -23,7 +23,7 @@ from controller.config import Config
 from controller.model import lipschitz_step, rollout
 from controller.ocp import FEASIBILITY_TOL, Ocp, OcpSolution
 from controller.records import ZERO_COMMAND, Command, Decision, Measurement, State
-from controller.triggers import TriggerChoice, TriggerRule, make_rule
+from controller.triggers import DisturbanceBounds, TriggerChoice, TriggerRule, make_rule
 
 __all__ = ["MeasureFn", "Scheduler", "Timer"]
 
@@ -70,6 +70,7 @@ class Scheduler:
         self._k_i = 0
         self._next = 0
         self._residuals: deque[float] = deque(maxlen=cfg.trigger.w_window)
+        self._bias = np.zeros(4)
 
     # ------------------------------------------------------------------ control
     def set_goal(self, pose: State | FloatArray) -> None:
@@ -78,10 +79,18 @@ class Scheduler:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the plan (and the warm start): the next sample triggers."""
+        """Forget the plan (and the warm start): the next sample triggers.
+
+        The disturbance estimate is kept: the current does not change with a fault.
+        """
         self._plan = None
         self._choice = None
         self.ocp.reset()
+
+    @property
+    def bias(self) -> FloatArray:
+        """The current per-sample disturbance estimate (zero without the observer)."""
+        return self._bias.copy()
 
     @property
     def next_trigger(self) -> int:
@@ -142,22 +151,24 @@ class Scheduler:
         x = np.asarray(meas.state, dtype=np.float64)
         if not np.all(np.isfinite(x)):
             return self._fault(k, stamp, "rejected: non-finite estimate", timing, None)
-        verify, candidate, void = self._verify_claim(k, x)
+        verify, cand_inputs, void = self._verify_claim(k, x)
+        self._update_observer(k, x)
+        candidate = None if cand_inputs is None else self._candidate(x, cand_inputs)
         if self._plan is not None:
             self.ocp.shift(k - self._k_i)
         t_ocp = self.timer()
-        sol = self.ocp.solve(x, self.goal)
+        sol = self.ocp.solve(x, self.goal, self._bias)
         timing["ocp"] = (self.timer() - t_ocp) * 1e3
         if candidate is not None and (not sol.success or sol.cost > candidate.cost):
-            # The shifted plan with a hold tail is feasible and no worse: keep it. This is what
-            # makes the claimed bound hold whatever the local solver returns.
+            # The shifted plan with a hold tail is safe and no worse than what the local solver
+            # returned: keep it (suboptimal MPC: the cost never exceeds the candidate's).
             sol = candidate
             self.ocp.set_guess(candidate.inputs)
         if not sol.success:
             timing["step"] = (self.timer() - t_start) * 1e3
             return self._fault(k, stamp, f"solver_failed: {sol.status}", timing, meas.state)
         t_rule = self.timer()
-        choice = self.rule.choose(sol, self.goal, self._w_estimate())
+        choice = self.rule.choose(sol, self.goal, self._bounds())
         timing["rule"] = (self.timer() - t_rule) * 1e3
         self._plan, self._choice, self._k_i = sol, choice, k
         self._next = k + choice.d
@@ -189,35 +200,71 @@ class Scheduler:
             timing_ms=timing,
         )
 
-    def _w_estimate(self) -> float | None:
-        """The online disturbance bound for the rule's cost certificate, if enabled."""
-        trig = self.cfg.trigger
-        if not trig.adapt_w or not self._residuals:
-            return None
-        return min(trig.w_bar, trig.w_safety * max(self._residuals))
+    def _bounds(self) -> DisturbanceBounds:
+        """Bounds on the per-sample error of the (bias-compensated) predictions.
 
-    def _observe_residual(self, m: int, residual: float) -> None:
-        """Per-sample disturbance implied by ``residual`` after ``m`` open-loop samples."""
+        Safety: ``||w - b|| <= w_bar + ||b||`` always. Cost: the online estimate (a safety
+        factor times the largest recent per-sample residual), when enabled.
+        """
+        trig = self.cfg.trigger
+        tube = trig.w_bar + float(np.linalg.norm(self._bias))
+        if not trig.adapt_w or not self._residuals:
+            return DisturbanceBounds(tube=tube, perf=tube)
+        return DisturbanceBounds(tube=tube, perf=min(tube, trig.w_safety * max(self._residuals)))
+
+    def _open_loop_gain(self, m: int) -> float:
+        """``eps_m`` for a unit per-sample error along the current plan."""
         plan = self._plan
-        if plan is None or m < 1:
-            return
         gain = 0.0
-        for j in range(m):  # eps_m for w = 1: the residual is at most w times this
+        if plan is None:
+            return 1.0
+        for j in range(min(m, plan.inputs.shape[0])):
             gain = lipschitz_step(float(plan.inputs[j, 0]), self.ocp.dt) * gain + 1.0
-        self._residuals.append(residual / gain)
+        return gain
+
+    def _update_observer(self, k: int, x: FloatArray) -> None:
+        """Residual of the last prediction: feeds the disturbance estimate and the w bound."""
+        plan = self._plan
+        if plan is None or not 0 < k - self._k_i < plan.states.shape[0]:
+            return
+        m = k - self._k_i
+        residual = x - plan.states[m]
+        gain = self._open_loop_gain(m)
+        self._residuals.append(float(np.linalg.norm(residual)) / gain)
+        if self.cfg.model.observer:
+            bias = self._bias + self.cfg.model.observer_gain * residual / gain
+            bias[3] = 0.0  # the model has no yaw disturbance
+            size = float(np.linalg.norm(bias))
+            w_bar = self.cfg.trigger.w_bar
+            self._bias = bias if size <= w_bar else bias * (w_bar / size)
+
+    def _candidate(self, x: FloatArray, inputs: FloatArray) -> OcpSolution | None:
+        """The shifted plan as a solution under the current model, if safe to apply."""
+        cost, g = self.ocp.evaluate(x, self.goal, inputs, tightened=False, bias=self._bias)
+        if not (bool(g.min() >= -FEASIBILITY_TOL) and math.isfinite(cost)):
+            return None
+        return OcpSolution(
+            inputs=inputs,
+            states=rollout(x, inputs, self.ocp.dt, self._bias),
+            cost=cost,
+            status="candidate",
+            success=True,
+            solver="shifted plan",
+            iterations=0,
+            max_violation=max(0.0, -float(g.min())),
+        )
 
     def _verify_claim(
         self, k: int, x: FloatArray
-    ) -> tuple[tuple[float, ...], OcpSolution | None, str | None]:
-        """Check the previous trigger's claim at the measured state; build its candidate.
+    ) -> tuple[tuple[float, ...], FloatArray | None, str | None]:
+        """Check the previous trigger's claim at the measured state.
 
-        Returns ``(values, candidate, void_reason)`` where ``values`` is
+        The claim is a bound on the cost of the candidate (the rest of the plan, then zero
+        inputs) from the measured state, under the model the claim was made with. Returns
+        ``(values, candidate_inputs, void_reason)`` with ``values`` =
         ``(residual, eps, J_candidate, bound, certified)`` (empty when no claim was made).
         """
         plan, choice = self._plan, self._choice
-        if plan is not None and 0 < k - self._k_i < plan.states.shape[0]:
-            m0 = k - self._k_i
-            self._observe_residual(m0, float(np.linalg.norm(x - plan.states[m0])))
         if plan is None or choice is None or choice.claim_bound is None or choice.claim_eps is None:
             return (), None, None
         m = k - self._k_i
@@ -227,33 +274,14 @@ class Scheduler:
         n = plan.inputs.shape[0]
         cand_inputs = np.zeros_like(plan.inputs)
         cand_inputs[: n - m] = plan.inputs[m:]
-        # The candidate only has to be safe to apply (its nominal states in the visible set);
-        # the rule checks its open-loop tube before it is used for more than one sample.
-        cost, g = self.ocp.evaluate(x, self.goal, cand_inputs, tightened=False)
-        feasible = bool(g.min() >= -FEASIBILITY_TOL) and math.isfinite(cost)
-        candidate = None
-        if feasible:
-            candidate = OcpSolution(
-                inputs=cand_inputs,
-                states=rollout(x, cand_inputs, self.ocp.dt),
-                cost=cost,
-                status="candidate",
-                success=True,
-                solver="shifted plan",
-                iterations=0,
-                max_violation=max(0.0, -float(g.min())),
-            )
+        cost, _ = self.ocp.evaluate(x, self.goal, cand_inputs, tightened=False, bias=self._bias)
         bound = choice.claim_bound
-        # J of the plan used at k + m is min(solver, candidate) <= candidate <= bound.
-        certified = 1.0 if cost <= bound + 1e-9 * max(1.0, abs(bound)) and feasible else 0.0
+        certified = 1.0 if cost <= bound + 1e-9 * max(1.0, abs(bound)) else 0.0
         values = (residual, choice.claim_eps, cost, bound, certified)
         if residual > choice.claim_eps * (1.0 + 1e-9):
-            return (
-                values,
-                candidate,
-                (
-                    f"guarantee void: open-loop residual {residual:.4g} m exceeds the bound "
-                    f"{choice.claim_eps:.4g} m (disturbance above w_bar)"
-                ),
+            why = (
+                f"guarantee void: open-loop residual {residual:.4g} m exceeds the bound "
+                f"{choice.claim_eps:.4g} m (disturbance above the assumed bound)"
             )
-        return values, candidate, None
+            return values, cand_inputs, why
+        return values, cand_inputs, None

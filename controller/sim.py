@@ -10,6 +10,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,7 +43,7 @@ class RunResult:
     states: FloatArray  # true states x_0..x_K, shape (K + 1, 4)
     commands: FloatArray  # applied commands, shape (K, 3)
     wall_s: float
-    metrics: dict[str, object] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
 
 
 def oracle(plant: Plant) -> MeasureFn:
@@ -103,7 +104,7 @@ def _stats(values: list[float]) -> dict[str, float] | None:
     return {"median": float(np.median(arr)), "p99": float(np.percentile(arr, 99))}
 
 
-def run_metrics(run: RunResult) -> dict[str, object]:
+def run_metrics(run: RunResult) -> dict[str, Any]:
     """The numbers DESIGN.md's ``sim --json`` promises, plus the rule's audit counts."""
     cfg = run.cfg
     goal = np.asarray(cfg.goal.pose)

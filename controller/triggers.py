@@ -14,16 +14,22 @@ derivation is in ``docs/triggering.md``. In short, for a candidate interval ``m`
   ``B(m) = J* - L_Q(m) + T(m) + D(m)``, with ``L_Q(m) = sum_(j<m) F(x^_j, V_j)`` (the stage
   cost itself, i.e. the ``||x||^2`` form), the hold tail ``T(m) = m e_N' Q e_N`` and the
   deviation terms ``D(m) = sum (2 ||Q e_j|| rho_j + lambda_max(Q) rho_j^2) + ...``.
-* With ``excess(m) = T(m) + D(m) - sigma L_Q(m)`` the candidate certifies
-  ``J(k+m) <= J* - (1 - sigma) L_Q(m) + excess(m)``. Re-planning at every sample certifies
-  the same with ``m = 1``; let ``gamma = max(0, excess(1))``. Accept ``m`` when every
-  open-loop state is inside the visible set for any admissible disturbance (the tube
-  ``x^_j +- eps_j``, checked exactly) and ``excess(m) <= m gamma``: the open-loop interval
-  certifies, per sample, at least what re-planning at every sample would. Far from the goal
-  ``gamma = 0`` and this is a strict decrease; near it, an ISS-Lyapunov decrease.
+* ``T(m)`` is what the horizon shift costs any MPC without a terminal ingredient (classic
+  pays ``T(1)`` every sample); ``D(m)`` is what not re-measuring for ``m`` samples can cost.
+  Accept ``m`` when (safety) the tube ``x^_j +- eps_j`` of every open-loop state lies inside
+  the visible set, checked exactly with the gradient bounds of ``constraints``, and
+  (performance) ``D(m) <= sigma L_Q(m) + m delta``: the worst-case loss of running open loop
+  is at most a fraction ``sigma`` of the stage cost spent meanwhile, plus a per-sample
+  allowance ``delta = N max(q) tolerance^2`` (the practical-stability level: below it the
+  disturbance, not the trigger, sets the accuracy). ``d_i`` is the largest accepted ``m``.
 
-The claim ``J*(k+m) <= B(m)`` is checked at the next trigger by the scheduler; it is void, and
-recorded as such, when the measured residual exceeds ``eps_m``.
+Then ``J(k+m) <= J* - (1 - sigma) L_Q(m) + T(m) + m delta`` for every disturbance within the
+bound. The predictions may include an estimate ``b`` of the slowly varying disturbance (the
+scheduler's observer); the tube then uses ``w_bar + ||b||`` and the cost certificate an online
+bound of the residual, both handed in as ``DisturbanceBounds``.
+
+The claim ``J_candidate(k+m) <= B(m)`` is checked at the next trigger by the scheduler; it is
+void, and recorded as such, when the measured residual exceeds ``eps_m``.
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ from controller.ocp import OcpSolution
 
 __all__ = [
     "ClassicRule",
+    "DisturbanceBounds",
     "PaperRule",
     "PeriodicRule",
     "SelfRule",
@@ -53,6 +60,14 @@ FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class DisturbanceBounds:
+    """Per-sample bounds on the prediction error: ``tube`` for safety, ``perf`` for cost."""
+
+    tube: float
+    perf: float
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class TriggerChoice:
     """A rule's choice at a trigger.
 
@@ -61,7 +76,8 @@ class TriggerChoice:
         inequality: the rule's values per candidate ``d = 1..d_max`` (and scalars as 1-tuples).
         claim_bound: the bound ``B(d)`` on ``J*`` at the next trigger, if the rule claims one.
         claim_eps: the open-loop error bound ``eps_d`` that the claim assumes.
-        guarantee: ``"decrease"``, ``"iss"`` or ``"none"`` (no safe interval found, d = 1).
+        guarantee: ``"decrease"`` (``B(d) < J*``), ``"bounded"`` or ``"none"`` (no interval
+            passed, d = 1 and no claim).
     """
 
     d: int
@@ -80,12 +96,12 @@ class TriggerRule(Protocol):
         ...
 
     def choose(
-        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+        self, sol: OcpSolution, goal: FloatArray, bounds: DisturbanceBounds | None = None
     ) -> TriggerChoice:
         """The next interval for the solution ``sol`` computed at a trigger.
 
-        ``w_perf`` is the disturbance bound for the performance part of a rule's inequality
-        (an online estimate); safety always uses the configured bound.
+        ``bounds`` are the per-sample bounds on the prediction error that the scheduler
+        currently assumes (for safety, and for the cost certificate); default ``w_bar``.
         """
         ...
 
@@ -97,10 +113,10 @@ class ClassicRule:
     name: str = "classic"
 
     def choose(
-        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+        self, sol: OcpSolution, goal: FloatArray, bounds: DisturbanceBounds | None = None
     ) -> TriggerChoice:
         """Always ``d = 1``."""
-        del sol, goal, w_perf
+        del sol, goal, bounds
         return TriggerChoice(d=1)
 
 
@@ -112,10 +128,10 @@ class PeriodicRule:
     name: str = "periodic"
 
     def choose(
-        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+        self, sol: OcpSolution, goal: FloatArray, bounds: DisturbanceBounds | None = None
     ) -> TriggerChoice:
         """``d = min(period, N)``."""
-        del goal, w_perf
+        del goal, bounds
         return TriggerChoice(d=min(self.period, sol.inputs.shape[0]))
 
 
@@ -137,10 +153,10 @@ class PaperRule:
     name: str = "paper"
 
     def choose(
-        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+        self, sol: OcpSolution, goal: FloatArray, bounds: DisturbanceBounds | None = None
     ) -> TriggerChoice:
         """The first violating ``d``; records ``lhs`` and ``rhs`` for every ``d``."""
-        del w_perf
+        del bounds
         n = sol.inputs.shape[0]
         norms = np.linalg.norm(sol.states - goal[None, :], axis=1)
         lhs: list[float] = []
@@ -166,6 +182,7 @@ class SelfRule:
     sigma: float
     dt: float
     d_max: int
+    delta: float
     name: str = "self"
 
     def open_loop_errors(self, inputs: FloatArray, m: int, w_bar: float) -> FloatArray:
@@ -182,14 +199,16 @@ class SelfRule:
         return min(float(gi - li * radius) for gi, li in zip(g, lip, strict=True))
 
     def choose(
-        self, sol: OcpSolution, goal: FloatArray, w_perf: float | None = None
+        self, sol: OcpSolution, goal: FloatArray, bounds: DisturbanceBounds | None = None
     ) -> TriggerChoice:
         """The largest sound ``m``; records every candidate's inequality values.
 
-        The open-loop tube (safety) uses the configured ``w_bar``; the cost certificate uses
-        ``w_perf`` when given (the online estimate, at most ``w_bar``).
+        The open-loop tube (safety) uses ``bounds.tube`` (the configured ``w_bar``, plus the
+        size of the disturbance estimate the predictions include); the cost certificate uses
+        ``bounds.perf`` (the online estimate, never above ``bounds.tube``).
         """
-        w_bar = self.w_bar if w_perf is None else min(w_perf, self.w_bar)
+        w_tube = self.w_bar if bounds is None else bounds.tube
+        w_bar = w_tube if bounds is None else min(bounds.perf, w_tube)
         inputs, states = sol.inputs, sol.states
         n = inputs.shape[0]
         d_max = min(self.d_max if self.d_max > 0 else n - 1, n)
@@ -205,7 +224,7 @@ class SelfRule:
         p_norm = float(np.linalg.norm(self.p @ e_n))
         j_star = float(stage.sum() + e_n @ self.p @ e_n)
         gains = [lipschitz_step(float(u), self.dt) for u in inputs[:, 0]]
-        eps_safe = self.open_loop_errors(inputs, d_max, self.w_bar)
+        eps_safe = self.open_loop_errors(inputs, d_max, w_tube)
         open_margin = [self._margin(states[j], float(eps_safe[j])) for j in range(1, d_max + 1)]
         eps_all = self.open_loop_errors(inputs, d_max, w_bar)
 
@@ -221,31 +240,24 @@ class SelfRule:
             return dev, rho
 
         excess: list[float] = []
+        allowance: list[float] = []
         bound: list[float] = []
         safe: list[float] = []
-        one_step: list[float] = []
         for m in range(1, d_max + 1):
             dev, _ = deviation(m, float(eps_all[m]), m)
             l_q = float(stage[:m].sum())
             bound.append(j_star - l_q + m * tail_stage + dev)
-            excess.append(dev - self.sigma * l_q)
+            excess.append(dev)
+            allowance.append(self.sigma * l_q + m * self.delta)
             safe.append(1.0 if min(open_margin[:m]) >= 0.0 else 0.0)
-            # Re-planning at the predicted state x^_(m-1) would face one disturbance of w_bar
-            # and certify its next cost with the rest of this plan as candidate.
-            one_step.append(deviation(m, w_bar, m)[0])
-        # Accept m open-loop samples when their certificate is no worse than the one that
-        # re-planning at each of those samples would give, up to sigma times the stage cost
-        # spent meanwhile: D(m) <= sum_(i<m) D_i(1) + sigma L_Q(m).
-        allowance = np.cumsum(one_step)
         accepted = [
             m
             for m in range(1, d_max + 1)
-            if safe[m - 1] == 1.0
-            and excess[m - 1] <= float(allowance[m - 1]) + 1e-12 * max(1.0, j_star)
+            if safe[m - 1] == 1.0 and excess[m - 1] <= allowance[m - 1]
         ]
         inequality = {
             "excess": tuple(excess),
-            "allowance": tuple(float(v) for v in allowance),
+            "allowance": tuple(allowance),
             "bound": tuple(bound),
             "safe": tuple(safe),
             "eps": tuple(float(v) for v in eps_all[1:]),
@@ -292,4 +304,5 @@ def make_rule(cfg: Config, horizon: int) -> TriggerRule:
         sigma=trig.sigma,
         dt=cfg.model.dt,
         d_max=trig.d_max if trig.d_max > 0 else horizon - 1,
+        delta=horizon * float(max(cfg.cost.q)) * trig.tolerance**2,
     )

@@ -1,0 +1,101 @@
+"""Closed loop through the console script, and convergence of the default scenario."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from controller.config import load_config
+from controller.sim import simulate
+
+SCRIPT = [sys.executable, "-m", "bridge.cli"]
+
+
+def test_paper_classic_json() -> None:
+    out = subprocess.run(
+        [*SCRIPT, "sim", "--scenario", "paper", "--rule", "classic", "--json"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    data = json.loads(out.stdout)
+    run = data["runs"][0]
+    assert data["scenario"] == "paper"
+    assert run["steps"] == 253 and run["triggers"] == 253
+    assert run["fov_violations"] == 0 and run["input_violations"] == 0
+    for key in (
+        "final_error",
+        "cost",
+        "min_fov_margin",
+        "ocp_ms",
+        "vta_ms",
+        "pose_rmse_m",
+        "yaw_rmse_rad",
+    ):
+        assert key in run
+    assert run["ocp_ms"]["median"] > 0
+
+
+def test_default_scenario_converges_without_disturbance() -> None:
+    cfg = load_config("default")
+    assert cfg.model.horizon == 50
+    calm = replace(cfg.disturbance, sway_max=0.0, current_speed=0.0)
+    cfg = replace(cfg, disturbance=calm, trigger=replace(cfg.trigger, w_bar=0.0))
+    for rule in ("classic", "self"):
+        m = simulate(cfg.with_rule(rule)).metrics
+        assert m["final_error"] < 0.02, (rule, m["final_error"])
+        assert math.degrees(m["final_yaw_error_rad"]) < 1.0
+        assert m["fov_violations"] == 0
+
+
+def test_paper_horizon_stalls_laterally() -> None:
+    # PAPER-NOTES point 6, reproduced: at N = 6 the lateral error does not converge.
+    cfg = load_config("paper")
+    calm = replace(cfg.disturbance, sway_max=0.0, current_speed=0.0)
+    cfg = replace(cfg, disturbance=calm, trigger=replace(cfg.trigger, w_bar=0.0))
+    m = simulate(cfg.with_rule("classic")).metrics
+    assert 0.1 < abs(m["final_state"][1]) < 0.2
+
+
+def test_plots_are_written(tmp_path: Path) -> None:
+    subprocess.run(
+        [
+            *SCRIPT,
+            "sim",
+            "--scenario",
+            "paper",
+            "--rule",
+            "classic",
+            "--rule",
+            "self",
+            "--steps",
+            "30",
+            "--plot",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        check=True,
+    )
+    for name in ("pose.png", "triggers.png", "inputs.png", "fov_margin.png"):
+        data = (tmp_path / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--scenario", "nope"], "nope"),
+        (["--scenario", "paper", "--sigma", "1.5"], "sigma"),
+        (["--scenario", "paper", "--steps", "0"], "steps"),
+    ],
+)
+def test_bad_input_exits_2(args: list[str], needle: str) -> None:
+    out = subprocess.run([*SCRIPT, "sim", *args], capture_output=True, text=True, check=False)
+    assert out.returncode == 2
+    assert needle in out.stderr
