@@ -21,7 +21,6 @@ __all__ = ["Hooks", "Progress", "register"]
 
 RecordHook = Callable[[Path, Sequence[Any], argparse.Namespace], None]
 BenchHook = Callable[[argparse.Namespace], dict[str, object]]
-SensorHook = Callable[[Config], Any]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -30,7 +29,6 @@ class Hooks:
 
     record: RecordHook | None = None
     bench_sections: tuple[BenchHook, ...] = ()
-    vision_sensor: SensorHook | None = None
 
 
 class Progress:
@@ -122,9 +120,12 @@ def _sim(args: argparse.Namespace, hooks: Hooks) -> int:
         return _fail("--record needs the replay package (not installed)")
     sensor = None
     if args.vision:
-        if hooks.vision_sensor is None:
-            return _fail("--vision needs the vision pipeline (controller.vision), not available")
-        sensor = hooks.vision_sensor(cfg)
+        from controller.vision.loop import vision_factory
+
+        try:
+            sensor = vision_factory(cfg)
+        except (ControllerError, ValueError) as err:
+            return _fail(str(err))
     results = []
     for c in cfgs:
         label = f"sim {cfg.scenario.name}/{c.trigger.rule}"

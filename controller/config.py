@@ -170,12 +170,22 @@ class CameraConfig:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class TargetConfig:
-    """The visual target: half size (m), marker dictionary and id."""
+    """The visual target: half size (m), marker dictionary and id.
+
+    A single marker by default; ``board_cols x board_rows`` > 1 makes the target a grid board
+    (``cv2.aruco.GridBoard``) of square markers ``board_gap`` m apart, with ids ``marker_id``,
+    ``marker_id + 1``, ... row by row from the top left. ``half_width``/``half_height`` are
+    always the half size of the whole target (what the field-of-view constraints need), so a
+    board's marker side is ``(2 half_width - (cols - 1) gap) / cols``.
+    """
 
     half_width: float = 0.1
     half_height: float = 0.1
     dictionary: str = "DICT_6X6_250"
     marker_id: int = 23
+    board_cols: int = 1
+    board_rows: int = 1
+    board_gap: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("target", "half_width", self.half_width)
@@ -184,6 +194,29 @@ class TargetConfig:
             raise _err("target", "dictionary", f"unknown dictionary {self.dictionary!r}")
         if self.marker_id < 0:
             raise _err("target", "marker_id", f"must be >= 0, got {self.marker_id}")
+        for key in ("board_cols", "board_rows"):
+            if not 1 <= getattr(self, key) <= 16:
+                raise _err("target", key, f"must be in [1, 16], got {getattr(self, key)}")
+        _non_negative("target", "board_gap", self.board_gap)
+        if self.board_cols * self.board_rows > 1:
+            side = self.marker_side
+            if side <= 0:
+                raise _err("target", "board_gap", f"{self.board_gap} m leaves no room for markers")
+            height = self.board_rows * side + (self.board_rows - 1) * self.board_gap
+            if not math.isclose(height, 2 * self.half_height, rel_tol=1e-6):
+                raise _err(
+                    "target",
+                    "half_height",
+                    f"a {self.board_cols}x{self.board_rows} board of {side:.6g} m markers "
+                    f"{self.board_gap} m apart is {height / 2:.6g} m half high, not "
+                    f"{self.half_height}",
+                )
+
+    @property
+    def marker_side(self) -> float:
+        """Side of one marker's black square, m."""
+        cols = self.board_cols
+        return (2.0 * self.half_width - (cols - 1) * self.board_gap) / cols
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -286,6 +319,7 @@ class VisionConfig:
     noise_sigma: float = 3.0
     jpeg_quality: int = 90
     pose_model: str = "level"
+    pose_error_m: float = 0.01
 
     def __post_init__(self) -> None:
         _positive("vision", "max_jump_m", self.max_jump_m)
@@ -296,6 +330,7 @@ class VisionConfig:
             raise _err("vision", "noise_sigma", f"must be in [0, 50], got {self.noise_sigma}")
         if not 1 <= self.jpeg_quality <= 100:
             raise _err("vision", "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
+        _non_negative("vision", "pose_error_m", self.pose_error_m)
         if self.pose_model not in ("level", "full"):
             raise _err(
                 "vision", "pose_model", f"must be 'level' or 'full', got {self.pose_model!r}"

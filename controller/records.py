@@ -78,13 +78,16 @@ class Measurement:
     """What the vision tracking algorithm (or the state oracle in pure simulation) returns.
 
     ``state`` is ``None`` when the target was not found or the estimate was rejected;
-    ``reason`` then says why (``"target_lost"``, ``"rejected: ..."``).
+    ``reason`` then says why (``"target_lost"``, ``"rejected: ..."``). ``error_bound`` is the
+    bound on ``||state - true state||`` that the source vouches for (0 for the state oracle);
+    the trigger rule's open-loop tube starts from it.
     """
 
     state: State | None
     reason: str | None = None
     vta_ms: float = 0.0
     observation: MarkerObservation | None = None
+    error_bound: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -71,6 +71,7 @@ class Scheduler:
         self._next = 0
         self._residuals: deque[float] = deque(maxlen=cfg.trigger.w_window)
         self._bias = np.zeros(4)
+        self._meas_error = 0.0
 
     # ------------------------------------------------------------------ control
     def set_goal(self, pose: State | FloatArray) -> None:
@@ -151,8 +152,9 @@ class Scheduler:
         x = np.asarray(meas.state, dtype=np.float64)
         if not np.all(np.isfinite(x)):
             return self._fault(k, stamp, "rejected: non-finite estimate", timing, None)
-        verify, cand_inputs, void = self._verify_claim(k, x)
-        self._update_observer(k, x)
+        prev_error, self._meas_error = self._meas_error, float(meas.error_bound)
+        verify, cand_inputs, void = self._verify_claim(k, x, prev_error)
+        self._update_observer(k, x, prev_error)
         candidate = None if cand_inputs is None else self._candidate(x, cand_inputs)
         if self._plan is not None:
             self.ocp.shift(k - self._k_i)
@@ -208,9 +210,11 @@ class Scheduler:
         """
         trig = self.cfg.trigger
         tube = trig.w_bar + float(np.linalg.norm(self._bias))
+        e0 = self._meas_error
         if not trig.adapt_w or not self._residuals:
-            return DisturbanceBounds(tube=tube, perf=tube)
-        return DisturbanceBounds(tube=tube, perf=min(tube, trig.w_safety * max(self._residuals)))
+            return DisturbanceBounds(tube=tube, perf=tube, initial=e0)
+        perf = min(tube, trig.w_safety * max(self._residuals))
+        return DisturbanceBounds(tube=tube, perf=perf, initial=e0)
 
     def _open_loop_gain(self, m: int) -> float:
         """``eps_m`` for a unit per-sample error along the current plan."""
@@ -222,15 +226,30 @@ class Scheduler:
             gain = lipschitz_step(float(plan.inputs[j, 0]), self.ocp.dt) * gain + 1.0
         return gain
 
-    def _update_observer(self, k: int, x: FloatArray) -> None:
-        """Residual of the last prediction: feeds the disturbance estimate and the w bound."""
+    def _lipschitz_gain(self, m: int) -> float:
+        """``prod_(j<m) L_j`` along the current plan: how an initial error grows."""
+        plan = self._plan
+        gain = 1.0
+        if plan is None:
+            return gain
+        for j in range(min(m, plan.inputs.shape[0])):
+            gain *= lipschitz_step(float(plan.inputs[j, 0]), self.ocp.dt)
+        return gain
+
+    def _update_observer(self, k: int, x: FloatArray, prev_error: float) -> None:
+        """Residual of the last prediction: feeds the disturbance estimate and the w bound.
+
+        Both ends of the residual are measurements: their error bounds are taken off before
+        the residual is read as disturbance.
+        """
         plan = self._plan
         if plan is None or not 0 < k - self._k_i < plan.states.shape[0]:
             return
         m = k - self._k_i
         residual = x - plan.states[m]
         gain = self._open_loop_gain(m)
-        self._residuals.append(float(np.linalg.norm(residual)) / gain)
+        noise = self._meas_error + self._lipschitz_gain(m) * prev_error
+        self._residuals.append(max(0.0, float(np.linalg.norm(residual)) - noise) / gain)
         if self.cfg.model.observer:
             bias = self._bias + self.cfg.model.observer_gain * residual / gain
             bias[3] = 0.0  # the model has no yaw disturbance
@@ -255,7 +274,7 @@ class Scheduler:
         )
 
     def _verify_claim(
-        self, k: int, x: FloatArray
+        self, k: int, x: FloatArray, prev_error: float
     ) -> tuple[tuple[float, ...], FloatArray | None, str | None]:
         """Check the previous trigger's claim at the measured state.
 
@@ -270,7 +289,10 @@ class Scheduler:
         m = k - self._k_i
         if m != choice.d:
             return (), None, "guarantee void: the trigger came off schedule"
+        # The claim bounds the measured state's distance from the plan by eps (the open-loop
+        # error from the earlier measurement's error, plus this measurement's error).
         residual = float(np.linalg.norm(x - plan.states[m]))
+        del prev_error
         n = plan.inputs.shape[0]
         cand_inputs = np.zeros_like(plan.inputs)
         cand_inputs[: n - m] = plan.inputs[m:]

@@ -25,8 +25,9 @@ __all__ = ["RunResult", "SensorFactory", "run_metrics", "simulate"]
 
 FloatArray = NDArray[np.float64]
 
-SensorFactory = Callable[[Plant], MeasureFn]
-"""Builds the measurement function for a plant (state oracle by default, or vision)."""
+SensorFactory = Callable[[Plant, Callable[[], int], Callable[[int], State]], MeasureFn]
+"""Builds the measurement function from the plant, the current sample index and the history
+of true states (``state_at(j)``, for a camera that lags the sample)."""
 
 INPUT_TOL = 1e-9
 FOV_TOL = 1e-6
@@ -43,11 +44,13 @@ class RunResult:
     states: FloatArray  # true states x_0..x_K, shape (K + 1, 4)
     commands: FloatArray  # applied commands, shape (K, 3)
     wall_s: float
+    vision: bool = False
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
-def oracle(plant: Plant) -> MeasureFn:
+def oracle(plant: Plant, sample: Callable[[], int], state_at: Callable[[int], State]) -> MeasureFn:
     """Perfect state feedback: the true state of the plant (the paper's state-feedback case)."""
+    del sample, state_at
 
     def measure(prior: State | None) -> Measurement:
         del prior
@@ -71,14 +74,22 @@ def simulate(
         cfg.scenario.seed,
     )
     sched = scheduler if scheduler is not None else Scheduler(cfg, timer=time.perf_counter)
-    measure = (sensor or oracle)(plant)
+    current = [0]
     steps = cfg.scenario.steps
     states = np.empty((steps + 1, 4))
     commands = np.empty((steps, 3))
     states[0] = plant.x
+
+    def state_at(j: int) -> State:
+        if not 0 <= j <= current[0]:
+            raise IndexError(f"sample {j} is not in the past of sample {current[0]}")
+        return State(*(float(v) for v in states[j]))
+
+    measure = (sensor or oracle)(plant, lambda: current[0], state_at)
     decisions: list[Decision] = []
     t0 = time.perf_counter()
     for k in range(steps):
+        current[0] = k
         decision = sched.step(k, measure)
         decisions.append(decision)
         commands[k] = decision.command
@@ -92,6 +103,7 @@ def simulate(
         states=states,
         commands=commands,
         wall_s=time.perf_counter() - t0,
+        vision=sensor is not None,
     )
     result.metrics = run_metrics(result)
     return result
@@ -131,6 +143,21 @@ def run_metrics(run: RunResult) -> dict[str, Any]:
         for d in claims
         if d.inequality["verify"][4] != 1.0 and not (d.reason or "").startswith("guarantee void")
     ]
+    vta_ms = [d.timing_ms["vta"] for d in trig if "vta" in d.timing_ms]
+    measured = [
+        d for d in trig if (d.x is not None and d.reason is None) or (d.x is not None and d.solver)
+    ]
+    pose_err = [
+        np.linalg.norm(np.asarray(d.x)[:3] - run.states[d.k, :3])
+        for d in measured
+        if d.x is not None
+    ]
+    yaw_err = [float(np.asarray(d.x)[3] - run.states[d.k, 3]) for d in measured if d.x is not None]
+    lost = sum(
+        1
+        for d in trig
+        if d.reason is not None and d.reason.startswith(("target_lost", "rejected", "bad_frame"))
+    )
     faults = [
         d
         for d in run.decisions
@@ -149,9 +176,14 @@ def run_metrics(run: RunResult) -> dict[str, Any]:
         "min_fov_margin": float(margins.min()),
         "ocp_ms": _stats(ocp_ms),
         "ms_per_trigger": _stats(per_trigger),
-        "vta_ms": None,
-        "pose_rmse_m": None,
-        "yaw_rmse_rad": None,
+        "vta_ms": _stats(vta_ms) if run.vision else None,
+        "pose_rmse_m": float(np.sqrt(np.mean(np.square(pose_err))))
+        if run.vision and pose_err
+        else None,
+        "yaw_rmse_rad": float(np.sqrt(np.mean(np.square(yaw_err))))
+        if run.vision and yaw_err
+        else None,
+        "target_lost": lost,
         "claims": len(claims),
         "claims_certified": len(certified),
         "claims_void": len(void),

@@ -61,10 +61,12 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class DisturbanceBounds:
-    """Per-sample bounds on the prediction error: ``tube`` for safety, ``perf`` for cost."""
+    """Per-sample bounds on the prediction error: ``tube`` for safety, ``perf`` for cost;
+    ``initial`` bounds the error of the measurement the plan starts from."""
 
     tube: float
     perf: float
+    initial: float = 0.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -185,9 +187,12 @@ class SelfRule:
     delta: float
     name: str = "self"
 
-    def open_loop_errors(self, inputs: FloatArray, m: int, w_bar: float) -> FloatArray:
+    def open_loop_errors(
+        self, inputs: FloatArray, m: int, w_bar: float, initial: float = 0.0
+    ) -> FloatArray:
         """``eps_0..eps_m``: the bound on ``||x(k+j) - x^(j)||`` after ``j`` open-loop steps."""
         eps = np.zeros(m + 1)
+        eps[0] = initial
         for j in range(m):
             eps[j + 1] = lipschitz_step(float(inputs[j, 0]), self.dt) * eps[j] + w_bar
         return eps
@@ -224,9 +229,10 @@ class SelfRule:
         p_norm = float(np.linalg.norm(self.p @ e_n))
         j_star = float(stage.sum() + e_n @ self.p @ e_n)
         gains = [lipschitz_step(float(u), self.dt) for u in inputs[:, 0]]
-        eps_safe = self.open_loop_errors(inputs, d_max, w_tube)
+        e0 = 0.0 if bounds is None else bounds.initial
+        eps_safe = self.open_loop_errors(inputs, d_max, w_tube, e0)
         open_margin = [self._margin(states[j], float(eps_safe[j])) for j in range(1, d_max + 1)]
-        eps_all = self.open_loop_errors(inputs, d_max, w_bar)
+        eps_all = self.open_loop_errors(inputs, d_max, w_bar, e0)
 
         def deviation(first: int, eps: float, holds: int) -> tuple[float, FloatArray]:
             """Cost increase bound when the state is off by ``eps`` at stage ``first``."""
@@ -244,7 +250,9 @@ class SelfRule:
         bound: list[float] = []
         safe: list[float] = []
         for m in range(1, d_max + 1):
-            dev, _ = deviation(m, float(eps_all[m]), m)
+            # The next plan starts from the next measurement: off the plan by eps_m and by that
+            # measurement's own error (taken equal to this one's).
+            dev, _ = deviation(m, float(eps_all[m]) + e0, m)
             l_q = float(stage[:m].sum())
             bound.append(j_star - l_q + m * tail_stage + dev)
             excess.append(dev)
@@ -271,7 +279,7 @@ class SelfRule:
             d=d,
             inequality=inequality,
             claim_bound=bound[d - 1],
-            claim_eps=float(eps_all[d]),
+            claim_eps=float(eps_all[d]) + e0,
             guarantee="decrease"
             if bound[d - 1] <= j_star - (1 - self.sigma) * float(stage[:d].sum())
             else "relative",
