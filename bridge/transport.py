@@ -1,0 +1,181 @@
+"""The Zenoh session of the service and its clients: configuration, TLS, access control, keys.
+
+Keys, per vehicle (``VehicleKeys.of("rov1")``, or ``VehicleKeys.of("*")`` to match all)::
+
+    auv/<vehicle>/camera/image     in   CDR sensor_msgs/msg/CompressedImage
+    auv/<vehicle>/servo/decision   out  JSON decision payload, schema 1 (bridge.schema)
+    auv/<vehicle>/servo/status     queryable, JSON status
+    auv/<vehicle>/servo/command    in   JSON command
+    auv/<vehicle>/servo/alive      liveliness token while the service runs
+
+The session is built from ``[zenoh]`` (see :class:`controller.config.ZenohConfig`): an optional
+Zenoh JSON5 file as the base, then mode, endpoints, scouting, TLS and access control from the
+TOML on top. TLS keys are Zenoh 1.x's ``transport.link.tls``: ``root_ca_certificate``,
+``listen_certificate``/``listen_private_key``, ``connect_certificate``/``connect_private_key``
+and ``enable_mtls``; access control is the ``access_control`` section of a JSON5 file
+(``data/zenoh/acl.json5`` is an example).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from bridge.errors import LinkError
+from controller.config import Config
+from controller.errors import ConfigError
+
+__all__ = [
+    "KEY_ROOT",
+    "VehicleKeys",
+    "open_session",
+    "vehicle_of",
+    "zenoh_config",
+]
+
+KEY_ROOT = "auv"
+
+
+def _valid_vehicle(vehicle: str) -> bool:
+    return bool(vehicle) and vehicle.isascii() and all(c.isalnum() or c in "-_" for c in vehicle)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class VehicleKeys:
+    """The key expressions of one vehicle (or of all, with ``vehicle = "*"``)."""
+
+    vehicle: str
+    camera_image: str
+    decision: str
+    status: str
+    command: str
+    alive: str
+
+    @classmethod
+    def of(cls, vehicle: str) -> VehicleKeys:
+        """Keys of ``vehicle``; ``"*"`` gives the patterns that match every vehicle.
+
+        Raises:
+            ValueError: when ``vehicle`` is not ``*`` nor a ``[A-Za-z0-9_-]`` name.
+        """
+        if vehicle != "*" and not _valid_vehicle(vehicle):
+            raise ValueError(f"vehicle id {vehicle!r} must be '*' or a [A-Za-z0-9_-] name")
+        base = f"{KEY_ROOT}/{vehicle}"
+        return cls(
+            vehicle=vehicle,
+            camera_image=f"{base}/camera/image",
+            decision=f"{base}/servo/decision",
+            status=f"{base}/servo/status",
+            command=f"{base}/servo/command",
+            alive=f"{base}/servo/alive",
+        )
+
+
+def vehicle_of(key_expr: str) -> str | None:
+    """The vehicle id in a key ``auv/<vehicle>/...``; ``None`` for a key outside that tree."""
+    parts = str(key_expr).split("/")
+    if len(parts) < 3 or parts[0] != KEY_ROOT or not _valid_vehicle(parts[1]):
+        return None
+    return parts[1]
+
+
+def _file(cfg: Config, key: str, value: str) -> str:
+    path = cfg.resolve(value)
+    if not path.is_file():
+        raise ConfigError(f"[zenoh] {key}: {path} is not a file")
+    return str(path)
+
+
+def _from_file(path: str, key: str) -> zenoh.Config:
+    try:
+        return zenoh.Config.from_file(path)
+    except zenoh.ZError as err:
+        raise ConfigError(f"[zenoh] {key}: {path}: not a valid Zenoh JSON5 config: {err}") from err
+
+
+def _insert(conf: zenoh.Config, key: str, value: object) -> None:
+    try:
+        conf.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as err:
+        raise ConfigError(f"[zenoh] cannot set {key} = {value!r}: {err}") from err
+
+
+def zenoh_config(
+    cfg: Config,
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = None,
+) -> zenoh.Config:
+    """The Zenoh configuration of ``cfg.zenoh``, with extra endpoints from the command line.
+
+    Args:
+        cfg: the whole configuration (relative paths are taken from its file's folder).
+        connect: endpoints to connect to besides ``[zenoh] connect`` (``--connect``).
+        listen: endpoints that replace ``[zenoh] listen`` when given (a client that must not
+            open a port passes ``[]``).
+
+    Raises:
+        ConfigError: naming the key when a file is missing or invalid or a value is refused.
+    """
+    z = cfg.zenoh
+    conf = _from_file(_file(cfg, "config", z.config), "config") if z.config else zenoh.Config()
+    _insert(conf, "mode", z.mode)
+    listen_eps = list(z.listen) if listen is None else list(listen)
+    connect_eps = [*z.connect, *connect]
+    # Without a file, an empty list means none: Zenoh's default would listen on every
+    # interface at a random port, which a vehicle should not do unasked.
+    if listen_eps or not z.config or listen is not None:
+        _insert(conf, "listen/endpoints", listen_eps)
+    if connect_eps or not z.config:
+        _insert(conf, "connect/endpoints", connect_eps)
+    _insert(conf, "scouting/multicast/enabled", z.scouting)
+    if z.tls_root_ca:
+        _insert(
+            conf, "transport/link/tls/root_ca_certificate", _file(cfg, "tls_root_ca", z.tls_root_ca)
+        )
+    if z.tls_certificate:
+        cert = _file(cfg, "tls_certificate", z.tls_certificate)
+        key = _file(cfg, "tls_private_key", z.tls_private_key)
+        for side in ("listen", "connect"):
+            _insert(conf, f"transport/link/tls/{side}_certificate", cert)
+            _insert(conf, f"transport/link/tls/{side}_private_key", key)
+    if z.tls_mtls:
+        _insert(conf, "transport/link/tls/enable_mtls", True)
+    if z.acl:
+        acl_path = _file(cfg, "acl", z.acl)
+        acl = json.loads(_from_file(acl_path, "acl").get_json("access_control"))
+        if not isinstance(acl, dict) or not acl.get("enabled"):
+            raise ConfigError(f"[zenoh] acl: {acl_path} has no enabled access_control section")
+        _insert(conf, "access_control", acl)
+    return conf
+
+
+def open_session(
+    cfg: Config,
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] | None = None,
+) -> zenoh.Session:
+    """Open the Zenoh session of :func:`zenoh_config`.
+
+    In ``peer`` mode this returns even when no endpoint answers yet (Zenoh keeps trying); in
+    ``client`` mode it fails when no router is reachable.
+
+    Raises:
+        ConfigError: on a bad ``[zenoh]`` section or file.
+        LinkError: when Zenoh cannot open the session, naming the endpoints.
+    """
+    conf = zenoh_config(cfg, connect=connect, listen=listen)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as err:
+        eps = {
+            "listen": conf.get_json("listen/endpoints"),
+            "connect": conf.get_json("connect/endpoints"),
+        }
+        where = f" ({Path(cfg.source).name})" if cfg.source else ""
+        raise LinkError(f"cannot open the Zenoh session{where} with {eps}: {err}") from err
