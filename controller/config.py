@@ -92,6 +92,9 @@ class ModelConfig:
     solver: ``sqp`` (sqpmethod + qrqp, single shooting), ``fatrop`` (structure-exploiting
     interior point, multiple shooting), ``ipopt``, or ``auto`` (sqp up to horizon 10, else
     fatrop). ``jit`` compiles the problem's functions to C at start-up (needs a C compiler).
+    ``observer`` estimates the slowly varying disturbance (the current) from the prediction
+    residual at each trigger, with gain ``observer_gain``, and predicts with it (offset-free
+    MPC); off, the predictions use eq. 3 alone, as the paper does.
     """
 
     dt: float = 0.15
@@ -99,9 +102,13 @@ class ModelConfig:
     tightening_cap: float = math.inf
     solver: str = "auto"
     jit: bool = False
+    observer: bool = True
+    observer_gain: float = 0.5
 
     def __post_init__(self) -> None:
         _positive("model", "dt", self.dt)
+        if not 0.0 < self.observer_gain <= 1.0:
+            raise _err("model", "observer_gain", f"must be in (0, 1], got {self.observer_gain}")
         if self.solver not in OCP_SOLVERS:
             raise _err("model", "solver", f"must be one of {OCP_SOLVERS}, got {self.solver!r}")
         if not 2 <= self.horizon <= 200:
@@ -163,12 +170,22 @@ class CameraConfig:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class TargetConfig:
-    """The visual target: half size (m), marker dictionary and id."""
+    """The visual target: half size (m), marker dictionary and id.
+
+    A single marker by default; ``board_cols x board_rows`` > 1 makes the target a grid board
+    (``cv2.aruco.GridBoard``) of square markers ``board_gap`` m apart, with ids ``marker_id``,
+    ``marker_id + 1``, ... row by row from the top left. ``half_width``/``half_height`` are
+    always the half size of the whole target (what the field-of-view constraints need), so a
+    board's marker side is ``(2 half_width - (cols - 1) gap) / cols``.
+    """
 
     half_width: float = 0.1
     half_height: float = 0.1
     dictionary: str = "DICT_6X6_250"
     marker_id: int = 23
+    board_cols: int = 1
+    board_rows: int = 1
+    board_gap: float = 0.0
 
     def __post_init__(self) -> None:
         _positive("target", "half_width", self.half_width)
@@ -177,6 +194,29 @@ class TargetConfig:
             raise _err("target", "dictionary", f"unknown dictionary {self.dictionary!r}")
         if self.marker_id < 0:
             raise _err("target", "marker_id", f"must be >= 0, got {self.marker_id}")
+        for key in ("board_cols", "board_rows"):
+            if not 1 <= getattr(self, key) <= 16:
+                raise _err("target", key, f"must be in [1, 16], got {getattr(self, key)}")
+        _non_negative("target", "board_gap", self.board_gap)
+        if self.board_cols * self.board_rows > 1:
+            side = self.marker_side
+            if side <= 0:
+                raise _err("target", "board_gap", f"{self.board_gap} m leaves no room for markers")
+            height = self.board_rows * side + (self.board_rows - 1) * self.board_gap
+            if not math.isclose(height, 2 * self.half_height, rel_tol=1e-6):
+                raise _err(
+                    "target",
+                    "half_height",
+                    f"a {self.board_cols}x{self.board_rows} board of {side:.6g} m markers "
+                    f"{self.board_gap} m apart is {height / 2:.6g} m half high, not "
+                    f"{self.half_height}",
+                )
+
+    @property
+    def marker_side(self) -> float:
+        """Side of one marker's black square, m."""
+        cols = self.board_cols
+        return (2.0 * self.half_width - (cols - 1) * self.board_gap) / cols
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -235,6 +275,7 @@ class TriggerConfig:
     w_bar: float = 0.0075
     epsilon0: float = 1.0
     d_max: int = 0
+    tolerance: float = 0.02
     adapt_w: bool = True
     w_safety: float = 2.0
     w_window: int = 10
@@ -248,6 +289,7 @@ class TriggerConfig:
             raise _err("trigger", "period", f"must be at least 1, got {self.period}")
         _non_negative("trigger", "w_bar", self.w_bar)
         _positive("trigger", "epsilon0", self.epsilon0)
+        _non_negative("trigger", "tolerance", self.tolerance)
         if self.w_safety < 1.0:
             raise _err("trigger", "w_safety", f"must be >= 1, got {self.w_safety}")
         if self.w_window < 1:
@@ -277,6 +319,7 @@ class VisionConfig:
     noise_sigma: float = 3.0
     jpeg_quality: int = 90
     pose_model: str = "level"
+    pose_error_m: float = 0.01
 
     def __post_init__(self) -> None:
         _positive("vision", "max_jump_m", self.max_jump_m)
@@ -287,6 +330,7 @@ class VisionConfig:
             raise _err("vision", "noise_sigma", f"must be in [0, 50], got {self.noise_sigma}")
         if not 1 <= self.jpeg_quality <= 100:
             raise _err("vision", "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
+        _non_negative("vision", "pose_error_m", self.pose_error_m)
         if self.pose_model not in ("level", "full"):
             raise _err(
                 "vision", "pose_model", f"must be 'level' or 'full', got {self.pose_model!r}"
@@ -421,7 +465,8 @@ class MavlinkConfig:
     """Vehicle link settings (ArduSub over MAVLink 2; see ``bridge/mavlink/README.md``).
 
     ``url`` is the adapter's pymavlink connection string (``udpin:``, ``udpout:``, ``tcp:``,
-    ``tcpin:``, or a serial ``/dev/ttyACM0,115200`` or ``serial:/dev/ttyACM0,115200``); ``sim_url`` is the one ``vehicle-sim`` uses. The
+    ``tcpin:``, or a serial ``/dev/ttyACM0,115200`` or ``serial:/dev/ttyACM0,115200``);
+    ``sim_url`` is the one ``vehicle-sim`` uses. The
     adapter speaks as ``system_id``/``component_id`` (a GCS: ArduSub's ``SYSID_MYGCS`` /
     ``MAV_GCS_SYSID`` must match ``system_id``) to the autopilot ``target_system`` /
     ``target_component``. ``command`` picks ``guided`` (``SET_POSITION_TARGET_LOCAL_NED`` in
