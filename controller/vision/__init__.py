@@ -16,6 +16,7 @@ from controller.vision.pose import (
 )
 from controller.vision.render import MarkerRenderer, WaterModel
 from controller.vision.sensor import VisionSensor
+from controller.vision.target import TargetModel
 
 __all__ = [
     "Camera",
@@ -25,6 +26,7 @@ __all__ = [
     "PoseCandidate",
     "PoseEstimate",
     "PoseEstimator",
+    "TargetModel",
     "VisionSensor",
     "WaterModel",
     "camera_pose_to_state",

@@ -1,4 +1,5 @@
-"""Timing of the vision tracking algorithm on rendered 640x480 JPEG frames.
+"""Timing of the vision tracking algorithm on rendered 640x480 JPEG frames, and the pose
+sampling that the timing and the accuracy tests share.
 
 Run ``python -m controller.vision.bench [N]`` to print the numbers; ``bench`` of the console
 script calls :func:`bench_vision`. The baseline measured in the same run is the naive path
@@ -20,7 +21,78 @@ from controller.records import Frame, State
 from controller.vision.detector import decode_frame
 from controller.vision.sensor import VisionSensor
 
-__all__ = ["bench_frames", "bench_vision", "main"]
+__all__ = [
+    "bench_frames",
+    "bench_vision",
+    "main",
+    "pose_at",
+    "pose_errors",
+    "sample_visible",
+    "visible",
+]
+
+
+def pose_at(dist: float, off_axis: float, elevation: float, look: float) -> State:
+    """The camera ``dist`` m from the target centre, ``off_axis`` rad right of the target's
+    normal, ``elevation`` rad below it, heading ``look`` rad right of the line of sight."""
+    ce = math.cos(elevation)
+    p = (
+        -dist * ce * math.cos(off_axis),
+        dist * ce * math.sin(off_axis),
+        dist * math.sin(elevation),
+    )
+    return State(p[0], p[1], p[2], math.atan2(-p[1], -p[0]) + look)
+
+
+def visible(sensor: VisionSensor, x: State, margin_px: float = 10.0) -> bool:
+    """Whether every target corner projects ``margin_px`` inside the image at state ``x``."""
+    if not x.chi < 0.0:
+        return False
+    corners = sensor.renderer.corners(x) if _in_front(sensor, x) else None
+    return corners is not None and sensor.camera.inside(corners, margin_px)
+
+
+def _in_front(sensor: VisionSensor, x: State) -> bool:
+    from controller.vision.pose import state_to_camera_pose
+
+    r_ct, t_ct = state_to_camera_pose(x)
+    return bool(np.all((sensor.target.all_corners @ r_ct.T + t_ct)[:, 2] > 0.0))
+
+
+def sample_visible(
+    sensor: VisionSensor,
+    rng: np.random.Generator,
+    dist: float,
+    n: int,
+    *,
+    margin_px: float = 10.0,
+    max_off_axis_deg: float = 40.0,
+    max_elevation_deg: float = 15.0,
+    max_look_deg: float = 30.0,
+) -> list[State]:
+    """``n`` poses ``dist`` m from the target, uniform in off-axis angle, elevation and look
+    angle within the bounds, kept when :func:`visible` (rejection sampling)."""
+    out: list[State] = []
+    for _ in range(1000 * n):
+        if len(out) == n:
+            break
+        x = pose_at(
+            dist,
+            math.radians(rng.uniform(-max_off_axis_deg, max_off_axis_deg)),
+            math.radians(rng.uniform(-max_elevation_deg, max_elevation_deg)),
+            math.radians(rng.uniform(-max_look_deg, max_look_deg)),
+        )
+        if visible(sensor, x, margin_px):
+            out.append(x)
+    if len(out) < n:
+        raise ValueError(f"found only {len(out)} of {n} visible poses at {dist} m")
+    return out
+
+
+def pose_errors(estimate: State, truth: State) -> tuple[float, float]:
+    """Position error (m) and yaw error (degrees) of an estimate."""
+    yaw = math.degrees(abs((estimate.psi - truth.psi + math.pi) % (2.0 * math.pi) - math.pi))
+    return math.dist(estimate[:3], truth[:3]), yaw
 
 
 def _percentile(values: list[float], q: float) -> float:

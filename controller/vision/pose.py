@@ -150,17 +150,18 @@ _SAME_POSE = 1e-6
 
 
 class PoseEstimator:
-    """Vehicle state from the four image corners of a marker of known size.
+    """Vehicle state from the image corners of a marker (or of several coplanar markers).
 
     The two IPPE solutions of the planar ambiguity come first (``cv2.solvePnPGeneric`` with
-    ``SOLVEPNP_IPPE_SQUARE``, or ``SOLVEPNP_IPPE`` for a rectangle). With ``pose_model =
-    "level"`` each is then refined by Gauss-Newton over ``[chi, y, z, psi]`` alone, minimising
-    the corner reprojection error: a level camera cannot tilt, and the tilt is what a frontal
-    view of one marker determines worst (a 0.3 px error in the marker's aspect ratio tilts
-    the 6-DOF pose by several degrees and moves the camera by centimetres). The price: a
-    camera that is in fact pitched by ``theta`` reads as a depth offset ``z ~ -d tan(theta)``
-    with a small reprojection error (0.66 px at 5 degrees and 1 m), too small for the
-    ``max_reprojection_px`` check. Use ``pose_model = "full"`` on a vehicle that pitches.
+    ``SOLVEPNP_IPPE_SQUARE`` for one square marker, else ``SOLVEPNP_IPPE``). With
+    ``pose_model = "level"`` each is then refined by Gauss-Newton over ``[chi, y, z, psi]``
+    alone, minimising the corner reprojection error: a level camera cannot tilt, and the tilt
+    is what a frontal view of one marker determines worst (a 0.3 px error in the marker's
+    aspect ratio tilts the 6-DOF pose by several degrees and moves the camera by centimetres).
+    The price: a camera that is in fact pitched by ``theta`` reads as a depth offset
+    ``z ~ -d tan(theta)`` with a small reprojection error (0.66 px at 5 degrees and 1 m), too
+    small for the ``max_reprojection_px`` check. Use ``pose_model = "full"`` on a vehicle that
+    pitches.
     """
 
     def __init__(
@@ -171,7 +172,9 @@ class PoseEstimator:
         half_height: float,
         pose_model: str = "level",
     ) -> None:
-        """Estimate poses seen by ``camera`` of a marker ``2 half_width x 2 half_height`` m.
+        """Estimate poses seen by ``camera``; :meth:`estimate` takes the corners of one marker
+        ``2 half_width x 2 half_height`` m centred on the target origin, :meth:`estimate_points`
+        any coplanar target points.
 
         Raises:
             ValueError: when ``pose_model`` is not one of :data:`POSE_MODELS`.
@@ -181,15 +184,13 @@ class PoseEstimator:
         self._camera = camera
         self._k = camera.matrix
         self._dist = camera.dist_coeffs
-        self._object = marker_corners_marker(half_width, half_height)
         self._target = marker_corners_target(half_width, half_height)
-        square = math.isclose(half_width, half_height, rel_tol=1e-12)
-        self._flags = cv2.SOLVEPNP_IPPE_SQUARE if square else cv2.SOLVEPNP_IPPE
+        self._square = math.isclose(half_width, half_height, rel_tol=1e-12)
         self._level = pose_model == "level"
 
     @classmethod
     def from_config(cls, cfg: Config, camera: Camera) -> PoseEstimator:
-        """The estimator of ``[target]``'s marker size and ``[vision] pose_model``."""
+        """The estimator of ``[target]``'s size and ``[vision] pose_model``."""
         return cls(
             camera,
             half_width=cfg.target.half_width,
@@ -202,85 +203,81 @@ class PoseEstimator:
         """The camera the corners come from."""
         return self._camera
 
-    def reprojection_error(self, state: Sequence[float], corners_px: FloatArray) -> float:
-        """RMS over the four corners of the pixel distance between ``corners_px`` and the
-        corners projected from ``state`` (``inf`` when a corner falls behind the camera)."""
+    @property
+    def pose_model(self) -> str:
+        """``"level"`` or ``"full"``."""
+        return "level" if self._level else "full"
+
+    def reprojection_error(
+        self,
+        state: Sequence[float],
+        corners_px: FloatArray,
+        target_points: FloatArray | None = None,
+    ) -> float:
+        """RMS over the points of the pixel distance between ``corners_px`` ``(n, 2)`` and
+        ``target_points`` ``(n, 3)`` (default: the marker's four corners) projected from
+        ``state``; ``inf`` when a point falls behind the camera."""
+        pts = self._target if target_points is None else np.asarray(target_points, np.float64)
         r_ct, t_ct = state_to_camera_pose(state)
-        cam_pts = self._target @ r_ct.T + t_ct
+        cam_pts = pts @ r_ct.T + t_ct
         if np.any(cam_pts[:, 2] <= 0.0):
             return math.inf
-        diff = self._camera.project(cam_pts) - np.asarray(corners_px, dtype=np.float64).reshape(
-            4, 2
-        )
+        observed = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+        diff = self._camera.project(cam_pts) - observed
         return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
 
-    def ippe(self, corners_px: FloatArray) -> list[PoseCandidate]:
-        """The IPPE solutions (6-DOF, up to two) for corners ``(4, 2)``, unsorted.
+    def ippe(
+        self, corners_px: FloatArray, target_points: FloatArray | None = None
+    ) -> list[PoseCandidate]:
+        """The IPPE solutions (6-DOF, up to two), unsorted, for image points ``(n, 2)`` of
+        ``target_points`` ``(n, 3)`` (default: the marker's four corners).
 
         Both IPPE variants return NaN on some exact, noise-free corner sets (the marker seen
         straight on but for a pure yaw, e.g. ``[-1, 0, 0.046875, 0.0859375]``): then generic
         ``SOLVEPNP_IPPE`` is tried, then ``SOLVEPNP_SQPNP`` (one global solution).
         """
-        img = np.ascontiguousarray(np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2))
-        for flags in (self._flags, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
-            out = self._ippe(img, flags)
+        pts, square = self._points(target_points)
+        img = np.ascontiguousarray(np.asarray(corners_px, dtype=np.float64).reshape(-1, 1, 2))
+        obj = np.ascontiguousarray((pts @ R_TARGET_FROM_MARKER).reshape(-1, 1, 3))
+        first = (cv2.SOLVEPNP_IPPE_SQUARE,) if square else ()
+        for flags in (*first, cv2.SOLVEPNP_IPPE, cv2.SOLVEPNP_SQPNP):
+            out = self._solve(obj, img, flags)
             if out:
                 return out
         return []
 
-    def _ippe(self, img: FloatArray, flags: int) -> list[PoseCandidate]:
-        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            self._object.reshape(4, 1, 3), img, self._k, self._dist, flags=flags
-        )
-        out: list[PoseCandidate] = []
-        for i in range(int(n)):
-            rvec = np.asarray(rvecs[i], dtype=np.float64).reshape(3)
-            tvec = np.asarray(tvecs[i], dtype=np.float64).reshape(3)
-            if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-                continue
-            r_cm, _ = cv2.Rodrigues(rvec)
-            r_ct = np.asarray(r_cm, dtype=np.float64) @ R_TARGET_FROM_MARKER.T
-            state = camera_pose_to_state(r_ct, tvec)
-            out.append(
-                PoseCandidate(
-                    state=state,
-                    reprojection_error_px=self._ippe_error(rvec, tvec, img),
-                    rvec=(float(rvec[0]), float(rvec[1]), float(rvec[2])),
-                    tvec=(float(tvec[0]), float(tvec[1]), float(tvec[2])),
-                )
-            )
-        return out
-
-    def candidates(self, corners_px: FloatArray) -> list[PoseCandidate]:
-        """The pose solutions for corners ``(4, 2)``, lowest reprojection error first.
+    def candidates(
+        self, corners_px: FloatArray, target_points: FloatArray | None = None
+    ) -> list[PoseCandidate]:
+        """The pose solutions, lowest reprojection error first, for image points ``(n, 2)``
+        of ``target_points`` ``(n, 3)`` (default: the marker's four corners).
 
         ``full``: the IPPE pair. ``level``: each IPPE solution within :data:`AMBIGUITY_PX`
         of the best, refined to a level camera; the pair often descends to one pose, which
         is then kept once.
         """
-        out = sorted(self.ippe(corners_px), key=lambda c: c.reprojection_error_px)
+        pts, _ = self._points(target_points)
+        img = np.asarray(corners_px, dtype=np.float64).reshape(-1, 2)
+        out = sorted(self.ippe(img, pts), key=lambda c: c.reprojection_error_px)
         if self._level and out:
             norm = np.asarray(
-                cv2.undistortPoints(
-                    np.asarray(corners_px, dtype=np.float64).reshape(4, 1, 2), self._k, self._dist
-                ),
-                dtype=np.float64,
-            ).reshape(4, 2)
+                cv2.undistortPoints(img.reshape(-1, 1, 2), self._k, self._dist), dtype=np.float64
+            ).reshape(-1, 2)
             limit = out[0].reprojection_error_px + AMBIGUITY_PX
             refined: list[PoseCandidate] = []
             for cand in out:
                 if cand.reprojection_error_px > limit:
                     continue
-                state = self._refine_level(cand.state, norm)
+                state = self._refine_level(cand.state, norm, pts)
                 if state is not None and all(
                     state_distance(state, r.state) > _SAME_POSE for r in refined
                 ):
-                    refined.append(self._candidate(state, corners_px))
+                    refined.append(self._candidate(state, img, pts))
             out = sorted(refined, key=lambda c: c.reprojection_error_px)
         return out
 
     def estimate(self, corners_px: FloatArray, prior: State | None = None) -> PoseEstimate | None:
-        """The pose for corners ``(4, 2)``; ``None`` when no solution is found.
+        """The pose for the marker's corners ``(4, 2)``; ``None`` when no solution is found.
 
         When two solutions fit the corners about equally well (reprojection errors within
         :data:`AMBIGUITY_PX`) and a ``prior`` (the scheduler's prediction) is given, the one
@@ -288,7 +285,15 @@ class PoseEstimator:
         the marker, which is how far a yaw error moves the marker in the image); otherwise the
         one with the lower reprojection error. A prior never overrules the corners.
         """
-        cands = self.candidates(corners_px)
+        return self.estimate_points(self._target, corners_px, prior)
+
+    def estimate_points(
+        self, target_points: FloatArray, corners_px: FloatArray, prior: State | None = None
+    ) -> PoseEstimate | None:
+        """As :meth:`estimate`, for image points ``(n, 2)`` of coplanar ``target_points``
+        ``(n, 3)`` (``chi = 0``, at least 4, e.g. the corners of a board's detected markers).
+        """
+        cands = self.candidates(corners_px, target_points)
         if not cands:
             return None
         best = cands[0]
@@ -302,31 +307,60 @@ class PoseEstimator:
             return PoseEstimate(chosen=other, alternative=best, by="prior")
         return PoseEstimate(chosen=best, alternative=other, by="prior")
 
-    def _candidate(self, state: State, corners_px: FloatArray) -> PoseCandidate:
+    def _points(self, target_points: FloatArray | None) -> tuple[FloatArray, bool]:
+        """The target points and whether they are this estimator's own square marker."""
+        if target_points is None:
+            return self._target, self._square
+        pts = np.asarray(target_points, dtype=np.float64).reshape(-1, 3)
+        if pts.shape[0] < 4:
+            raise ValueError(f"a pose needs at least 4 points, got {pts.shape[0]}")
+        if np.any(np.abs(pts[:, 0]) > 1e-12):
+            raise ValueError("target points must lie in the marker plane chi = 0")
+        own = pts.shape == self._target.shape and bool(np.array_equal(pts, self._target))
+        return pts, own and self._square
+
+    def _solve(self, obj: FloatArray, img: FloatArray, flags: int) -> list[PoseCandidate]:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, self._k, self._dist, flags=flags)
+        out: list[PoseCandidate] = []
+        for i in range(int(n)):
+            rvec = np.asarray(rvecs[i], dtype=np.float64).reshape(3)
+            tvec = np.asarray(tvecs[i], dtype=np.float64).reshape(3)
+            if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+                continue
+            r_cm, _ = cv2.Rodrigues(rvec)
+            r_ct = np.asarray(r_cm, dtype=np.float64) @ R_TARGET_FROM_MARKER.T
+            proj, _ = cv2.projectPoints(obj, rvec, tvec, self._k, self._dist)
+            diff = np.asarray(proj, dtype=np.float64).reshape(-1, 2) - img.reshape(-1, 2)
+            out.append(
+                PoseCandidate(
+                    state=camera_pose_to_state(r_ct, tvec),
+                    reprojection_error_px=float(np.sqrt(np.mean(np.sum(diff * diff, axis=1)))),
+                    rvec=(float(rvec[0]), float(rvec[1]), float(rvec[2])),
+                    tvec=(float(tvec[0]), float(tvec[1]), float(tvec[2])),
+                )
+            )
+        return out
+
+    def _candidate(self, state: State, img: FloatArray, pts: FloatArray) -> PoseCandidate:
         r_ct, t_ct = state_to_camera_pose(state)
         rvec, _ = cv2.Rodrigues(r_ct @ R_TARGET_FROM_MARKER)
         rv = np.asarray(rvec, dtype=np.float64).reshape(3)
         return PoseCandidate(
             state=state,
-            reprojection_error_px=self.reprojection_error(state, corners_px),
+            reprojection_error_px=self.reprojection_error(state, img, pts),
             rvec=(float(rv[0]), float(rv[1]), float(rv[2])),
             tvec=(float(t_ct[0]), float(t_ct[1]), float(t_ct[2])),
         )
 
-    def _ippe_error(self, rvec: FloatArray, tvec: FloatArray, img: FloatArray) -> float:
-        proj, _ = cv2.projectPoints(self._object, rvec, tvec, self._k, self._dist)
-        diff = np.asarray(proj, dtype=np.float64).reshape(4, 2) - img.reshape(4, 2)
-        return float(np.sqrt(np.mean(np.sum(diff * diff, axis=1))))
-
-    def _refine_level(self, start: State, norm: FloatArray) -> State | None:
-        """Gauss-Newton on ``[chi, y, z, psi]`` for undistorted normalised corners ``(4, 2)``;
-        residuals are scaled to pixels. ``None`` when it leaves the half space in front of
-        the marker or does not converge to a finite point."""
+    def _refine_level(self, start: State, norm: FloatArray, pts: FloatArray) -> State | None:
+        """Gauss-Newton on ``[chi, y, z, psi]`` for undistorted normalised image points
+        ``(n, 2)`` of target points ``pts`` ``(n, 3)``; residuals are scaled to pixels.
+        ``None`` when a point falls behind the camera at the start."""
         fx, fy = self._camera.fx, self._camera.fy
-        ys, zs = self._target[:, 1], self._target[:, 2]
+        ys, zs = pts[:, 1], pts[:, 2]
+        n = pts.shape[0]
         x = np.array(start, dtype=np.float64)
-
-        jac = np.zeros((8, 4))
+        jac = np.zeros((2 * n, 4))
 
         def residual(v: FloatArray) -> tuple[FloatArray, FloatArray] | None:
             chi, y, z, psi = v
@@ -338,19 +372,19 @@ class PoseEstimator:
             by = s * chi + c * d1  # body y: camera x
             inv = 1.0 / bx
             xn, yn = by * inv, d2 * inv
-            r = np.empty(8)
-            r[:4] = fx * (xn - norm[:, 0])
-            r[4:] = fy * (yn - norm[:, 1])
+            r = np.empty(2 * n)
+            r[:n] = fx * (xn - norm[:, 0])
+            r[n:] = fy * (yn - norm[:, 1])
             # Quotient rule on xn = by / bx and yn = bz / bx with d(bx, by, bz)/d(chi, y, z,
             # psi) = (-c, s, 0), (-s, -c, 0), (0, 0, -1), (by, -bx, 0).
             inv2 = inv * inv
-            jac[:4, 0] = fx * (s * bx + c * by) * inv2
-            jac[:4, 1] = fx * (s * by - c * bx) * inv2
-            jac[:4, 3] = -fx * (1.0 + xn * xn)
-            jac[4:, 0] = fy * c * d2 * inv2
-            jac[4:, 1] = fy * s * d2 * inv2
-            jac[4:, 2] = -fy * inv
-            jac[4:, 3] = -fy * yn * xn
+            jac[:n, 0] = fx * (s * bx + c * by) * inv2
+            jac[:n, 1] = fx * (s * by - c * bx) * inv2
+            jac[:n, 3] = -fx * (1.0 + xn * xn)
+            jac[n:, 0] = fy * c * d2 * inv2
+            jac[n:, 1] = fy * s * d2 * inv2
+            jac[n:, 2] = -fy * inv
+            jac[n:, 3] = -fy * yn * xn
             return r, jac.copy()
 
         first = residual(x)

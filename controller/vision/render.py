@@ -1,9 +1,10 @@
-"""Synthetic underwater camera: a marker on a textured wall, seen from a known state.
+"""Synthetic underwater camera: a marker (or a board) on a textured wall, seen from a known state.
 
-The wall is the target plane ``chi = 0``; the marker (with a white quiet zone one bit wide) is
-centred on the target origin. A pinhole sees a plane through a homography, so each frame is two
-``cv2.warpPerspective`` calls (wall, then marker into its bounding box), and, for a calibrated
-camera with distortion, one ``cv2.remap`` through a cached map.
+The wall is the target plane ``chi = 0``; the target (its markers on a white plate with a
+quiet zone one bit wide) is centred on the target origin. A pinhole sees a plane through a
+homography, so each frame is two ``cv2.warpPerspective`` calls (wall, then target into its
+bounding box), and, for a calibrated camera with distortion, one ``cv2.remap`` through a
+cached map.
 
 The underwater effects follow the usual image formation model of a lit scene in water,
 ``I_c = J_c L t_c + B_c (1 - t_c)`` with ``t_c = exp(-beta_c d)``: ``J`` the wall's colour,
@@ -31,7 +32,8 @@ from controller.config import Config
 from controller.errors import VisionError
 from controller.vision.camera import Camera, FloatArray
 from controller.vision.detector import get_dictionary
-from controller.vision.pose import marker_corners_target, state_to_camera_pose
+from controller.vision.pose import state_to_camera_pose
+from controller.vision.target import TargetModel
 
 __all__ = ["BgrImage", "MarkerRenderer", "WaterModel"]
 
@@ -97,21 +99,58 @@ def _u8(image: object) -> BgrImage:
     return np.asarray(image, dtype=np.uint8)
 
 
-def _marker_levels(dictionary: str, marker_id: int) -> list[tuple[int, BgrImage]]:
-    """The marker with a one-bit white quiet zone at several resolutions: ``(bit_px, image)``."""
-    dic = get_dictionary(dictionary)
-    n_codes = int(dic.bytesList.shape[0])
-    if not 0 <= marker_id < n_codes:
-        raise VisionError(f"marker id {marker_id} is not in {dictionary} (ids 0..{n_codes - 1})")
+def _target_levels(model: TargetModel) -> tuple[list[BgrImage], tuple[float, float], TargetModel]:
+    """The target (markers on a white plate with a one-bit margin) at several resolutions,
+    the plate's half size in metres, and the target as drawn.
+
+    The finest image has ``k`` pixels per marker bit, with ``k`` in 32..64 chosen so that the
+    gap between a board's markers is as near a whole number of pixels as can be; the gap as
+    drawn (off by at most a few hundredths of a pixel, micrometres) is the returned model's,
+    whose corners are then the exact ground truth. Coarser levels are area averages of the
+    finest, so every level has the same geometry.
+    """
+    dic = get_dictionary(model.dictionary)
     bits = int(dic.markerSize) + 2
-    levels = []
-    for bit_px in (32, 16, 8, 4, 2):
-        img = cv2.aruco.generateImageMarker(dic, marker_id, bits * bit_px, borderBits=1)
-        img = cv2.copyMakeBorder(
-            img, bit_px, bit_px, bit_px, bit_px, cv2.BORDER_CONSTANT, value=255
+    side_y = 2.0 * model.marker_half_width
+    best_k, best_err = 32, math.inf
+    for k in range(32, 65):
+        gap_px = model.gap * bits * k / side_y
+        err = abs(gap_px - round(gap_px))
+        if err < best_err - 1e-9:
+            best_k, best_err = k, err
+    k = best_k
+    n = bits * k
+    gap_px = round(model.gap * n / side_y) if model.is_board else 0
+    width = model.cols * n + (model.cols - 1) * gap_px + 2 * k
+    height = model.rows * n + (model.rows - 1) * gap_px + 2 * k
+    plate = np.full((height, width), 255, dtype=np.uint8)
+    for idx, marker_id in enumerate(model.ids):
+        r, c = divmod(idx, model.cols)
+        x0, y0 = k + c * (n + gap_px), k + r * (n + gap_px)
+        plate[y0 : y0 + n, x0 : x0 + n] = cv2.aruco.generateImageMarker(
+            dic, marker_id, n, borderBits=1
         )
-        levels.append((bit_px, _u8(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR))))
-    return levels
+    drawn = model
+    if model.is_board:
+        drawn = TargetModel.grid(
+            dictionary=model.dictionary,
+            first_id=model.ids[0],
+            cols=model.cols,
+            rows=model.rows,
+            marker_half_width=model.marker_half_width,
+            marker_half_height=model.marker_half_height,
+            gap=gap_px * side_y / n,
+        )
+    levels = [_u8(cv2.cvtColor(plate, cv2.COLOR_GRAY2BGR))]
+    while min(levels[-1].shape[:2]) >= 2 * 2 * bits:
+        prev = levels[-1]
+        size = (max(1, round(prev.shape[1] / 2)), max(1, round(prev.shape[0] / 2)))
+        levels.append(_u8(cv2.resize(prev, size, interpolation=cv2.INTER_AREA)))
+    extent = (
+        drawn.half_width * width / (width - 2 * k),
+        drawn.half_height * height / (height - 2 * k),
+    )
+    return levels, extent, drawn
 
 
 def _plane_homography(k: FloatArray, r_ct: FloatArray, t_ct: FloatArray) -> FloatArray:
@@ -138,27 +177,22 @@ class MarkerRenderer:
         self,
         camera: Camera,
         *,
-        dictionary: str,
-        marker_id: int,
-        half_width: float,
-        half_height: float,
+        target: TargetModel,
         effects: bool = True,
         water: WaterModel | None = None,
         texture_seed: int = 0,
     ) -> None:
-        """A renderer for ``camera`` and one marker ``2 half_width x 2 half_height`` m.
+        """A renderer for ``camera`` and ``target`` (one marker or a board).
 
         Raises:
-            VisionError: on an unknown dictionary or an id outside it.
+            VisionError: on an unknown dictionary.
         """
         self._camera = camera
-        self._half = (half_width, half_height)
         self._effects = effects
         self._water = water if water is not None else WaterModel()
         self._wall = _wall_texture(texture_seed)
-        self._levels = _marker_levels(dictionary, marker_id)
-        self._corners_t = marker_corners_target(half_width, half_height)
-        self._bits = (self._levels[0][1].shape[1] // self._levels[0][0]) - 2
+        self._levels, self._extent, self._drawn = _target_levels(target)
+        self._corners_t = self._drawn.all_corners
         self._distort_map, self._canvas, self._offset = self._distortion_setup(camera)
         self._k_ideal = camera.matrix.copy()
         self._k_ideal[0, 2] += self._offset[0]
@@ -167,18 +201,52 @@ class MarkerRenderer:
         self._noise_bank: NDArray[np.float32] | None = None
 
     @classmethod
+    def single(
+        cls,
+        camera: Camera,
+        *,
+        dictionary: str,
+        marker_id: int,
+        half_width: float,
+        half_height: float,
+        effects: bool = True,
+        water: WaterModel | None = None,
+    ) -> MarkerRenderer:
+        """A renderer of one marker ``2 half_width x 2 half_height`` m.
+
+        Raises:
+            VisionError: on an unknown dictionary or an id outside it.
+        """
+        target = TargetModel.grid(
+            dictionary=dictionary,
+            first_id=marker_id,
+            cols=1,
+            rows=1,
+            marker_half_width=half_width,
+            marker_half_height=half_height,
+            gap=0.0,
+        )
+        return cls(camera, target=target, effects=effects, water=water)
+
+    @classmethod
     def from_config(cls, cfg: Config, camera: Camera) -> MarkerRenderer:
-        """The renderer of ``[target]``'s marker with the ``[vision]`` effects settings."""
+        """The renderer of ``[target]`` with the ``[vision]`` effects settings.
+
+        Raises:
+            VisionError: on an unknown dictionary or an id outside it.
+        """
         vis = cfg.vision
         return cls(
             camera,
-            dictionary=cfg.target.dictionary,
-            marker_id=cfg.target.marker_id,
-            half_width=cfg.target.half_width,
-            half_height=cfg.target.half_height,
+            target=TargetModel.from_config(cfg.target),
             effects=vis.effects,
             water=WaterModel().scaled(vis.turbidity, vis.noise_sigma),
         )
+
+    @property
+    def target(self) -> TargetModel:
+        """The target as drawn (a board's gap snapped to the texture's pixels)."""
+        return self._drawn
 
     @property
     def camera(self) -> Camera:
@@ -186,7 +254,8 @@ class MarkerRenderer:
         return self._camera
 
     def corners(self, x: Sequence[float]) -> FloatArray:
-        """The exact image corners ``(4, 2)`` of the marker at state ``x`` (ArUco order).
+        """The exact image corners ``(4 n, 2)`` of the target's ``n`` markers at state ``x``
+        (marker by marker in id order, each in ArUco order).
 
         Raises:
             VisionError: when a corner is behind the camera.
@@ -195,7 +264,8 @@ class MarkerRenderer:
         return self._camera.project(self._corners_t @ r_ct.T + t_ct)
 
     def render(self, x: Sequence[float], *, seed: int = 0) -> tuple[BgrImage, FloatArray]:
-        """The frame seen from state ``x`` and the exact marker corners ``(4, 2)`` in it.
+        """The frame seen from state ``x`` and the exact corners ``(4 n, 2)`` in it (as
+        :meth:`corners`).
 
         A corner behind the camera is ``nan``; a corner outside the image is where it would be.
 
@@ -208,7 +278,7 @@ class MarkerRenderer:
             )
         r_ct, t_ct = state_to_camera_pose(x)
         corners_cam = self._corners_t @ r_ct.T + t_ct
-        corners = np.full((4, 2), np.nan)
+        corners = np.full((corners_cam.shape[0], 2), np.nan)
         ahead = corners_cam[:, 2] > 0.0
         if np.any(ahead):
             corners[ahead] = self._camera.project(corners_cam[ahead])
@@ -265,9 +335,8 @@ class MarkerRenderer:
             )
         )
         self._mask_sky(img, r_ct)
-        # The marker with its quiet zone: (bits + 2) cells of the marker's own cell size.
-        hw, hh = self._half
-        qw, qh = hw * (self._bits + 2) / self._bits, hh * (self._bits + 2) / self._bits
+        # The plate: the markers with a white margin of one bit.
+        qw, qh = self._extent
         quad = np.array([[0.0, -qw, -qh], [0.0, qw, -qh], [0.0, qw, qh], [0.0, -qw, qh]])
         quad_cam = quad @ r_ct.T + t_ct
         if np.any(quad_cam[:, 2] <= 1e-6):
@@ -304,11 +373,11 @@ class MarkerRenderer:
         return img
 
     def _pick_level(self, span_px: float) -> BgrImage:
-        """The coarsest marker image still at least as fine as the image (no aliasing)."""
-        for _, tex in reversed(self._levels):
+        """The coarsest target image still at least as fine as the image (no aliasing)."""
+        for tex in reversed(self._levels):
             if tex.shape[1] >= span_px:
                 return tex
-        return self._levels[0][1]
+        return self._levels[0]
 
     def _mask_sky(self, img: BgrImage, r_ct: FloatArray) -> None:
         """Columns whose rays never meet the wall (the camera is level, so a ray's component

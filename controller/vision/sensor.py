@@ -5,15 +5,18 @@ call at a trigger instant. Faults in the data are outcomes, not exceptions: a fr
 be decoded, a marker that is not in view, or an estimate that fails a sanity check give a
 :class:`~controller.records.Measurement` with ``state=None`` and a ``reason``:
 
-- ``"target_lost"``: the configured marker id is not in the frame;
+- ``"target_lost"``: the configured marker (no marker of a board) is not in the frame;
 - ``"bad_frame: ..."``: the frame cannot be decoded, or its size is not the camera's;
 - ``"rejected: ..."``: the pose is out of range (``chi >= 0`` or farther than
   ``1.2 * limits.range_max``), its corner reprojection error exceeds
   ``vision.max_reprojection_px``, or it lies more than ``vision.max_jump_m`` from the prior.
 
 The observation (corners, the pose they imply, reprojection error) is kept on a rejected
-measurement so that the rejection can be audited. Only a bad configuration (unknown dictionary,
-calibration file missing a field, marker id outside the dictionary) raises, at construction.
+measurement so that the rejection can be audited. For a board target, one pose is fitted to
+the corners of every detected marker of the board; the observation's ``marker_id`` is then the
+board's first id and ``corners_px`` holds four corners per detected marker, in id order.
+Only a bad configuration (unknown dictionary, calibration file missing a field, marker id
+outside the dictionary) raises, at construction.
 """
 
 from __future__ import annotations
@@ -27,9 +30,10 @@ from controller.config import Config
 from controller.errors import VisionError
 from controller.records import Frame, MarkerObservation, Measurement, State
 from controller.vision.camera import Camera, FloatArray
-from controller.vision.detector import MarkerDetector, decode_frame, get_dictionary
+from controller.vision.detector import MarkerDetector, decode_frame
 from controller.vision.pose import PoseEstimate, PoseEstimator, state_distance
 from controller.vision.render import BgrImage, MarkerRenderer
+from controller.vision.target import TargetModel
 
 __all__ = ["RANGE_MARGIN", "VisionSensor"]
 
@@ -57,12 +61,7 @@ class VisionSensor:
         self._detector = MarkerDetector(
             cfg.target.dictionary, refine_subpixel=cfg.vision.refine_subpixel
         )
-        n_codes = int(get_dictionary(cfg.target.dictionary).bytesList.shape[0])
-        if cfg.target.marker_id >= n_codes:
-            raise VisionError(
-                f"[target] marker_id: {cfg.target.marker_id} is not in {cfg.target.dictionary} "
-                f"(ids 0..{n_codes - 1})"
-            )
+        self._target = TargetModel.from_config(cfg.target)
         self._estimator = PoseEstimator.from_config(cfg, self._camera)
         self._renderer: MarkerRenderer | None = None
         self._max_range = RANGE_MARGIN * cfg.limits.range_max
@@ -81,6 +80,11 @@ class VisionSensor:
     def estimator(self) -> PoseEstimator:
         """The pose estimator in use."""
         return self._estimator
+
+    @property
+    def target(self) -> TargetModel:
+        """The target's geometry (one marker or a board)."""
+        return self._target
 
     @property
     def renderer(self) -> MarkerRenderer:
@@ -158,21 +162,29 @@ class VisionSensor:
     ) -> Measurement:
         """Render the frame at ``x_true`` and run the VTA on it (``sim --vision``).
 
-        Raises:
-            VisionError: when ``x_true`` is on or behind the marker plane.
+        A vehicle on or behind the marker plane (``chi >= 0``) cannot see the target: the
+        measurement is then ``target_lost`` without a frame.
         """
+        if not x_true.chi < 0.0:
+            return Measurement(state=None, reason="target_lost")
         frame, _ = self.render(x_true, seed=seed, stamp_ns=stamp_ns)
         return self.from_frame(frame, prior)
 
     def _measure(self, image: BgrImage, prior: State | None, start: float) -> Measurement:
-        detections = self._detector.detect(image, (self._cfg.target.marker_id,))
+        model = self._target
+        detections = self._detector.detect(image, model.ids)
         if not detections:
             return Measurement(state=None, reason="target_lost", vta_ms=_ms(start))
         best: tuple[PoseEstimate, FloatArray] | None = None
-        for det in detections:  # a marker id seen twice: keep the better of the two
-            est = self._estimator.estimate(det.corners_px, prior)
-            if est is not None and (best is None or _better(est, best[0], prior)):
-                best = (est, det.corners_px)
+        if model.is_board:  # every detected marker of the board in one fit
+            obj, img, _ = model.match(detections)
+            est = self._estimator.estimate_points(obj, img, prior)
+            best = None if est is None else (est, img)
+        else:
+            for det in detections:  # a marker id seen twice: keep the better of the two
+                est = self._estimator.estimate(det.corners_px, prior)
+                if est is not None and (best is None or _better(est, best[0], prior)):
+                    best = (est, det.corners_px)
         if best is None:
             return Measurement(
                 state=None, reason="rejected: no pose solution for the corners", vta_ms=_ms(start)
@@ -180,7 +192,7 @@ class VisionSensor:
         est, corners = best
         state = est.chosen.state
         observation = MarkerObservation(
-            marker_id=self._cfg.target.marker_id,
+            marker_id=model.ids[0],
             corners_px=tuple((float(u), float(v)) for u, v in corners),
             state=state,
             reprojection_error_px=est.chosen.reprojection_error_px,

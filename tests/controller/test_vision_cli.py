@@ -53,7 +53,7 @@ def test_detect_pose_of_a_rendered_image(
 ) -> None:
     cam = Camera.from_fov(width=640, height=480, hfov_deg=60.0, vfov_deg=46.8)
     truth = State(-0.9, -0.12, 0.05, 0.2)
-    renderer = MarkerRenderer(
+    renderer = MarkerRenderer.single(
         cam, dictionary="DICT_6X6_250", marker_id=7, half_width=0.1, half_height=0.1, effects=False
     )
     image, corners = renderer.render(truth)

@@ -78,7 +78,7 @@ def test_unknown_dictionary_is_named() -> None:
 @pytest.mark.parametrize("name", ["DICT_APRILTAG_36h11", "DICT_4X4_50", "DICT_ARUCO_ORIGINAL"])
 def test_any_dictionary_renders_and_detects(name: str) -> None:
     marker_id = int(get_dictionary(name).bytesList.shape[0]) - 1
-    renderer = MarkerRenderer(
+    renderer = MarkerRenderer.single(
         CAM, dictionary=name, marker_id=marker_id, half_width=0.1, half_height=0.1, effects=False
     )
     image, corners = renderer.render(State(-0.9, 0.05, -0.03, 0.1))
@@ -90,7 +90,7 @@ def test_any_dictionary_renders_and_detects(name: str) -> None:
 def test_marker_at_the_image_edge_with_its_quiet_zone_cut_is_detected() -> None:
     # The quiet zone's outline reaches the bottom edge; OpenCV's default border check on the
     # grouped contour would drop the marker (it did before minDistanceToBorder = 0).
-    renderer = MarkerRenderer(
+    renderer = MarkerRenderer.single(
         CAM,
         dictionary="DICT_6X6_250",
         marker_id=23,

@@ -22,7 +22,7 @@ TUTORIAL = Path(__file__).resolve().parent.parent / "data" / "aruco" / "tutorial
 def _renderer(
     effects: bool, camera: Camera = CAM, water: WaterModel | None = None
 ) -> MarkerRenderer:
-    return MarkerRenderer(
+    return MarkerRenderer.single(
         camera,
         dictionary="DICT_6X6_250",
         marker_id=23,
@@ -137,12 +137,14 @@ def test_distorted_camera_renders_through_the_distortion() -> None:
 def test_render_refuses_the_far_side_and_unknown_ids() -> None:
     with pytest.raises(VisionError, match="chi"):
         _renderer(False).render(State(0.2, 0.0, 0.0, 0.0))
-    with pytest.raises(VisionError, match="marker id 250"):
-        MarkerRenderer(
+    with pytest.raises(VisionError, match="marker_id: 250 is not in DICT_6X6_250"):
+        MarkerRenderer.single(
             CAM, dictionary="DICT_6X6_250", marker_id=250, half_width=0.1, half_height=0.1
         )
     with pytest.raises(VisionError, match="DICT_NOPE"):
-        MarkerRenderer(CAM, dictionary="DICT_NOPE", marker_id=0, half_width=0.1, half_height=0.1)
+        MarkerRenderer.single(
+            CAM, dictionary="DICT_NOPE", marker_id=0, half_width=0.1, half_height=0.1
+        )
 
 
 def test_open_water_beside_the_wall_is_not_a_mirrored_wall() -> None:

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 from controller.config import Config, VisionConfig
 from controller.records import State
+from controller.vision import bench
 from controller.vision.pose import wrap_angle
 from controller.vision.sensor import VisionSensor
 
@@ -40,38 +41,23 @@ BARS = {
 }
 
 
-def pose_at(dist: float, off_axis: float, elevation: float, look: float) -> State:
-    """The camera ``dist`` from the marker, ``off_axis`` right of its normal (rad),
-    ``elevation`` below it (rad), heading ``look`` right of the line of sight (rad)."""
-    p = dist * np.array(
-        [
-            -math.cos(elevation) * math.cos(off_axis),
-            math.cos(elevation) * math.sin(off_axis),
-            math.sin(elevation),
-        ]
-    )
-    return State(float(p[0]), float(p[1]), float(p[2]), math.atan2(-p[1], -p[0]) + look)
-
-
 def visible(sensor: VisionSensor, x: State) -> bool:
-    corners = sensor.renderer.corners(x)
-    return sensor.camera.inside(corners, MARGIN_PX)
+    return bench.visible(sensor, x, MARGIN_PX)
 
 
 def sample_visible(
     rng: np.random.Generator, sensor: VisionSensor, dist: float, n: int
 ) -> list[State]:
-    out: list[State] = []
-    while len(out) < n:
-        x = pose_at(
-            dist,
-            math.radians(rng.uniform(-MAX_OFF_AXIS_DEG, MAX_OFF_AXIS_DEG)),
-            math.radians(rng.uniform(-MAX_ELEVATION_DEG, MAX_ELEVATION_DEG)),
-            math.radians(rng.uniform(-MAX_LOOK_DEG, MAX_LOOK_DEG)),
-        )
-        if visible(sensor, x):
-            out.append(x)
-    return out
+    return bench.sample_visible(
+        sensor,
+        rng,
+        dist,
+        n,
+        margin_px=MARGIN_PX,
+        max_off_axis_deg=MAX_OFF_AXIS_DEG,
+        max_elevation_deg=MAX_ELEVATION_DEG,
+        max_look_deg=MAX_LOOK_DEG,
+    )
 
 
 def predicted(rng: np.random.Generator, x: State) -> State:
@@ -85,7 +71,7 @@ def predicted(rng: np.random.Generator, x: State) -> State:
 
 
 def errors(est: State, x: State) -> tuple[float, float]:
-    return math.dist(est[:3], x[:3]), abs(math.degrees(wrap_angle(est.psi - x.psi)))
+    return bench.pose_errors(est, x)
 
 
 def test_pose_error_table_meets_the_bars() -> None:
@@ -161,7 +147,7 @@ def test_round_trip_at_any_visible_pose(
     effects: bool, pose: tuple[float, float, float, float], seed: int
 ) -> None:
     sensor = SENSORS[effects]
-    x = pose_at(*pose)
+    x = bench.pose_at(*pose)
     assume(visible(sensor, x))
     frame, truth = sensor.render(x, seed=seed, stamp_ns=0)
     m = sensor.from_frame(frame, predicted(np.random.default_rng(seed), x))
