@@ -133,3 +133,11 @@ def test_apriltag_target() -> None:
     cfg = Config(target=TargetConfig(dictionary="DICT_APRILTAG_36h11", marker_id=5))
     m = VisionSensor(cfg).measure_true(X, None, seed=2, stamp_ns=0)
     assert m.state is not None and math.dist(m.state[:3], X[:3]) < 0.03
+
+
+def test_behind_the_marker_plane_is_target_lost_not_an_error() -> None:
+    sensor = VisionSensor(Config())
+    m = sensor.measure_true(State(0.05, 0.0, 0.0, 0.0), None, seed=0, stamp_ns=0)
+    assert (m.state, m.reason, m.observation) == (None, "target_lost", None)
+    with pytest.raises(VisionError, match="chi"):
+        sensor.render(State(0.05, 0.0, 0.0, 0.0), seed=0, stamp_ns=0)
