@@ -13,24 +13,36 @@ Zenoh JSON5 file as the base, then mode, endpoints, scouting, TLS and access con
 TOML on top. TLS keys are Zenoh 1.x's ``transport.link.tls``: ``root_ca_certificate``,
 ``listen_certificate``/``listen_private_key``, ``connect_certificate``/``connect_private_key``
 and ``enable_mtls``; access control is the ``access_control`` section of a JSON5 file
-(``data/zenoh/acl.json5`` is an example).
+(``data/zenoh/acl.json5`` is an example). :class:`ServiceEndpoints` declares what the service
+needs on one session.
+
+Close every session explicitly (``session.close()`` in a ``finally``): with Python callbacks
+declared, a session still open when the interpreter exits hangs it (zenoh 1.10; closing it
+from ``atexit`` is too late).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
 from bridge.errors import LinkError
+from bridge.schema import encode_json
 from controller.config import Config
 from controller.errors import ConfigError
 
 __all__ = [
     "KEY_ROOT",
+    "RawFrame",
+    "ServiceEndpoints",
     "VehicleKeys",
     "open_session",
     "vehicle_of",
@@ -179,3 +191,135 @@ def open_session(
         }
         where = f" ({Path(cfg.source).name})" if cfg.source else ""
         raise LinkError(f"cannot open the Zenoh session{where} with {eps}: {err}") from err
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RawFrame:
+    """A camera payload as it arrived, not decoded (decoding waits for a trigger).
+
+    Attributes:
+        payload: the CDR ``CompressedImage`` bytes.
+        arrival_ns: ``time.monotonic_ns()`` when it arrived, for the staleness check.
+        seq: 1 for the first frame since the endpoints were declared, then 2, 3 ...
+    """
+
+    payload: bytes
+    arrival_ns: int
+    seq: int
+
+
+class ServiceEndpoints:
+    """Everything the service declares on its session, for one vehicle.
+
+    * a subscriber on ``camera/image`` that keeps only the newest payload (:meth:`latest_frame`);
+    * a subscriber on ``servo/command`` that queues raw payloads (:meth:`drain_commands`);
+    * a queryable on ``servo/status`` that answers with ``status()`` as JSON;
+    * a publisher on ``servo/decision`` (:meth:`publish_decision`);
+    * the liveliness token ``servo/alive``, held until :meth:`close`.
+
+    The callbacks run on Zenoh's threads and only store bytes; parsing (commands, frames) is
+    left to the caller's loop, so a malformed payload is rejected where its reason can be
+    published.
+
+    Args:
+        session: an open session (:func:`open_session`); the caller closes it after
+            :meth:`close`. A session left open with callbacks declared keeps the interpreter
+            from exiting.
+        vehicle: the vehicle id.
+        status: called on a Zenoh thread for each status query; it must be thread-safe and
+            return a JSON-ready mapping (:func:`bridge.schema.status_payload`).
+        max_commands: commands kept until drained; older ones are dropped beyond it.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicle: str,
+        *,
+        status: Callable[[], Mapping[str, Any]],
+        max_commands: int = 64,
+    ) -> None:
+        self.keys = VehicleKeys.of(vehicle)
+        if self.keys.vehicle == "*":
+            raise ValueError("the service endpoints need one vehicle id, not '*'")
+        self._status = status
+        self._lock = threading.Lock()
+        self._frame: RawFrame | None = None
+        self._frames = 0
+        self._commands: queue.Queue[bytes] = queue.Queue(maxsize=max_commands)
+        self.commands_dropped = 0
+        self.status_errors = 0
+        self._publisher = session.declare_publisher(self.keys.decision)
+        self._subs = [
+            session.declare_subscriber(self.keys.camera_image, self._on_frame),
+            session.declare_subscriber(self.keys.command, self._on_command),
+        ]
+        self._queryable = session.declare_queryable(self.keys.status, self._on_status)
+        self._token = session.liveliness().declare_token(self.keys.alive)
+        self._closed = False
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        raw = sample.payload.to_bytes()
+        now = time.monotonic_ns()
+        with self._lock:
+            self._frames += 1
+            self._frame = RawFrame(payload=raw, arrival_ns=now, seq=self._frames)
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        raw = sample.payload.to_bytes()
+        try:
+            self._commands.put_nowait(raw)
+        except queue.Full:
+            with self._lock:
+                self.commands_dropped += 1
+
+    def _on_status(self, query: zenoh.Query) -> None:
+        try:
+            body = encode_json(self._status())
+        except (ValueError, TypeError) as err:
+            with self._lock:
+                self.status_errors += 1
+            query.reply_err(json.dumps({"error": str(err)}))
+            return
+        query.reply(self.keys.status, body)
+
+    def latest_frame(self) -> RawFrame | None:
+        """The newest camera payload, or ``None`` when none came yet."""
+        with self._lock:
+            return self._frame
+
+    @property
+    def frames_received(self) -> int:
+        """Camera payloads received so far."""
+        with self._lock:
+            return self._frames
+
+    def drain_commands(self) -> list[bytes]:
+        """The command payloads received since the last call, oldest first."""
+        out: list[bytes] = []
+        while True:
+            try:
+                out.append(self._commands.get_nowait())
+            except queue.Empty:
+                return out
+
+    def publish_decision(self, payload: Mapping[str, Any]) -> bytes:
+        """Publish one decision payload (schema 1) and return the bytes sent (for the recorder).
+
+        Raises:
+            PayloadError: when the payload is not JSON (a NaN, say).
+        """
+        body = encode_json(payload)
+        self._publisher.put(body)
+        return body
+
+    def close(self) -> None:
+        """Undeclare everything, the liveliness token first (telemetry sees the leave)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._token.undeclare()  # type: ignore[no-untyped-call]
+        self._queryable.undeclare()  # type: ignore[no-untyped-call]
+        for sub in self._subs:
+            sub.undeclare()  # type: ignore[no-untyped-call]
+        self._publisher.undeclare()  # type: ignore[no-untyped-call]

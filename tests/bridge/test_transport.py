@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import socket
 import time
 from collections.abc import Callable
@@ -12,7 +13,7 @@ import pytest
 import zenoh
 
 from bridge.errors import LinkError
-from bridge.transport import VehicleKeys, open_session, vehicle_of, zenoh_config
+from bridge.transport import ServiceEndpoints, VehicleKeys, open_session, vehicle_of, zenoh_config
 from controller.config import Config, load_config, parse_config
 from controller.errors import ConfigError
 
@@ -196,3 +197,63 @@ def test_a_client_without_a_router_is_a_link_error() -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     with pytest.raises(LinkError, match="cannot open the Zenoh session"):
         open_session(_cfg(mode="client", connect=[ep]))
+
+
+def test_service_endpoints_hold_the_newest_frame_queue_commands_and_answer_status() -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    keys = VehicleKeys.of("rov1")
+    vehicle = open_session(_cfg(listen=[ep]))
+    shore = open_session(_cfg(connect=[ep]))
+    state = {"state": "idle", "bad": False}
+
+    def status() -> dict[str, object]:
+        return (
+            {"state": state["state"], "x": math.nan} if state["bad"] else {"state": state["state"]}
+        )
+
+    try:
+        alive: list[zenoh.SampleKind] = []
+        decisions: list[bytes] = []
+        shore.liveliness().declare_subscriber(keys.alive, lambda s: alive.append(s.kind))
+        shore.declare_subscriber(keys.decision, lambda s: decisions.append(s.payload.to_bytes()))
+        eps = ServiceEndpoints(vehicle, "rov1", status=status, max_commands=3)
+        assert wait_for(lambda: alive == [zenoh.SampleKind.PUT])
+        assert eps.latest_frame() is None
+        before = time.monotonic_ns()
+        for i in range(3):
+            shore.put(keys.camera_image, bytes([i]) * 8)
+        assert wait_for(lambda: eps.frames_received == 3)
+        frame = eps.latest_frame()
+        assert frame is not None
+        assert (frame.payload, frame.seq) == (b"\x02" * 8, 3)
+        assert before <= frame.arrival_ns <= time.monotonic_ns()
+        for i in range(5):
+            shore.put(keys.command, f'{{"n": {i}}}')
+        assert wait_for(lambda: eps.commands_dropped == 2)
+        assert eps.drain_commands() == [b'{"n": 0}', b'{"n": 1}', b'{"n": 2}']
+        assert eps.drain_commands() == []
+        replies = list(shore.get(keys.status, timeout=5.0))
+        assert [r.ok.payload.to_bytes() for r in replies if r.ok is not None] == [
+            b'{"state":"idle"}'
+        ]
+        state["bad"] = True
+        replies = list(shore.get(keys.status, timeout=5.0))
+        assert [r.err is not None for r in replies] == [True]
+        assert eps.status_errors == 1
+        assert wait_for(lambda: (eps.publish_decision({"k": 1}), bool(decisions))[1])
+        assert decisions[0] == b'{"k":1}'
+        eps.close()
+        eps.close()
+        assert wait_for(lambda: alive == [zenoh.SampleKind.PUT, zenoh.SampleKind.DELETE])
+    finally:
+        shore.close()  # type: ignore[no-untyped-call]
+        vehicle.close()  # type: ignore[no-untyped-call]
+
+
+def test_service_endpoints_need_one_vehicle() -> None:
+    session = open_session(_cfg())
+    try:
+        with pytest.raises(ValueError, match="one vehicle id"):
+            ServiceEndpoints(session, "*", status=dict)
+    finally:
+        session.close()  # type: ignore[no-untyped-call]
