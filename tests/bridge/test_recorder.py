@@ -311,3 +311,13 @@ def test_sigterm_closes_the_file_with_its_summary(tmp_path: Path) -> None:
     assert summary.statistics.message_count == n == 150
     records = list(StreamReader(str(path)).records)
     assert type(records[-1]).__name__ == "Footer"
+
+
+def test_a_flight_file_is_a_bag_that_replay_opens(tmp_path: Path) -> None:
+    from replay.bags.open import open_bag
+
+    with _write(tmp_path, 12) as rec:
+        path = rec.current_path
+    with open_bag(path) as bag:
+        assert bag.image_topic() == FRAME_TOPIC
+        assert list(bag.frames()) == [_frame(k) for k in range(0, 12, 3)]
