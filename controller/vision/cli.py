@@ -1,7 +1,8 @@
 """``auv-servo detect IMAGE``: marker detection and pose on one image.
 
 The pose of each marker is the camera's ``[chi, y, z, psi]`` in that marker's target frame
-(DESIGN.md), from IPPE with the lower reprojection error: a single image has no prior.
+(DESIGN.md), from IPPE with the lower reprojection error (a single image has no prior); by
+default the full 6-DOF pose, projected, since a photo's camera need not be level.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from controller.config import CameraConfig, TargetConfig
 from controller.errors import VisionError
 from controller.vision.camera import Camera
 from controller.vision.detector import MarkerDetector
-from controller.vision.pose import PoseEstimator
+from controller.vision.pose import POSE_MODELS, PoseEstimator
 
 __all__ = ["detect_image", "register", "run_detect"]
 
@@ -59,12 +60,26 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         metavar="M",
         help=f"side of the marker's black square in metres (default {2 * defaults.half_width:g})",
     )
+    parser.add_argument(
+        "--pose-model",
+        choices=POSE_MODELS,
+        default="full",
+        help=(
+            "full: the 6-DOF pose projected on [chi, y, z, psi] (default: a photo's camera "
+            "may be tilted); level: roll and pitch held at zero, as on the vehicle"
+        ),
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run_detect)
 
 
 def detect_image(
-    image_path: str | Path, *, dictionary: str, camera_file: str = "", marker_size: float = 0.2
+    image_path: str | Path,
+    *,
+    dictionary: str,
+    camera_file: str = "",
+    marker_size: float = 0.2,
+    pose_model: str = "full",
 ) -> dict[str, Any]:
     """The ``detect`` result for one image as a JSON-ready dict.
 
@@ -99,7 +114,9 @@ def detect_image(
         vfov = math.degrees(2.0 * math.atan((height / 2.0) / fx))  # square pixels
         camera = Camera.from_fov(width=width, height=height, hfov_deg=hfov, vfov_deg=vfov)
     half = marker_size / 2.0
-    estimator = PoseEstimator(camera, half_width=half, half_height=half)
+    if pose_model not in POSE_MODELS:
+        raise VisionError(f"--pose-model must be one of {POSE_MODELS}, got {pose_model!r}")
+    estimator = PoseEstimator(camera, half_width=half, half_height=half, pose_model=pose_model)
     markers = []
     for det in detector.detect(image):
         est = estimator.estimate(det.corners_px)
@@ -129,6 +146,7 @@ def run_detect(args: argparse.Namespace) -> int:
             dictionary=args.dictionary,
             camera_file=args.camera,
             marker_size=args.marker_size,
+            pose_model=args.pose_model,
         )
     except VisionError as err:
         print(f"auv-servo detect: {err}", file=sys.stderr)

@@ -69,6 +69,12 @@ def test_detect_pose_of_a_rendered_image(
     pose = marker["pose"]
     assert math.dist(pose[:3], truth[:3]) < 0.01
     assert abs(pose[3] - truth.psi) < math.radians(0.5)
+    # The level model (the vehicle's) fits this level camera too: to a fraction of a pixel
+    # (IPPE's closed form is not the least-squares optimum, so it may even fit better).
+    assert _run(["detect", str(path), "--json", "--pose-model", "level"]) == 0
+    level = json.loads(capsys.readouterr().out)["markers"][0]
+    assert math.dist(level["pose"][:3], truth[:3]) < 0.01
+    assert level["reprojection_error_px"] < 0.5
     # A marker twice the size is estimated twice as far.
     assert _run(["detect", str(path), "--json", "--marker-size", "0.4"]) == 0
     big = json.loads(capsys.readouterr().out)["markers"][0]["pose"]
