@@ -116,6 +116,8 @@ def _sim(args: argparse.Namespace, hooks: Hooks) -> int:
     plot_dir = Path(args.plot) if args.plot else None
     if plot_dir is not None and plot_dir.exists() and not plot_dir.is_dir():
         return _fail(f"--plot {plot_dir}: exists and is not a directory")
+    if args.sweep is not None:
+        return _sweep(args, cfg, plot_dir)
     if args.record and hooks.record is None:
         return _fail("--record needs the replay package (not installed)")
     sensor = None
@@ -143,7 +145,10 @@ def _sim(args: argparse.Namespace, hooks: Hooks) -> int:
         plots = [str(p) for p in plot_runs(results, plot_dir, title=cfg.scenario.name)]
         out["plots"] = plots
     if args.record and hooks.record is not None:
-        hooks.record(Path(args.record), results, args)
+        try:
+            hooks.record(Path(args.record), results, args)
+        except (ControllerError, ValueError) as err:  # the hook's errors derive from ValueError
+            return _fail(str(err))
     if args.json:
         print(json.dumps(out, indent=2, default=float))
     else:
@@ -154,6 +159,50 @@ def _sim(args: argparse.Namespace, hooks: Hooks) -> int:
         print(format_table(metrics))
         if plots:
             print("plots: " + ", ".join(plots))
+    return 0
+
+
+def _sweep(args: argparse.Namespace, cfg: Config, plot_dir: Path | None) -> int:
+    from controller.sweep import plot_pareto, run_sweep
+
+    if args.sweep < 1:
+        return _fail(f"--sweep must be at least 1, got {args.sweep}")
+    sigmas = tuple(args.sigmas or (0.05, 0.1, 0.2, 0.4, 0.8))
+    if not all(0.0 < s < 1.0 for s in sigmas):
+        return _fail(f"--sigmas must lie in (0, 1), got {list(sigmas)}")
+    if args.record or args.vision:
+        return _fail("--sweep runs state feedback only: drop --record and --vision")
+    result = run_sweep(
+        cfg,
+        args.sweep,
+        sigmas=sigmas,
+        workers=args.workers,
+        progress=Progress(f"sweep {cfg.scenario.name}", quiet=args.json),
+    )
+    if plot_dir is not None:
+        plot_dir.mkdir(parents=True, exist_ok=True)
+        result["plot"] = str(plot_pareto(result, plot_dir / "pareto.png"))
+        (plot_dir / "sweep.json").write_text(json.dumps(result, indent=1))
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "rows"}, indent=2))
+        return 0
+    print(
+        f"sweep of {cfg.scenario.name}: {result['cases']} cases, currents up to "
+        f"{result['current_max']} m/s, w_bar {result['w_bar']:.4f} m"
+    )
+    print(
+        f"{'variant':<12} {'triggers':>8} {'cost/classic':>12} {'p90':>6} "
+        f"{'periodic@same':>13} {'fov':>4} {'claims ok/void':>15}"
+    )
+    for s in result["summary"]:
+        base = s.get("periodic_cost_at_same_triggers")
+        print(
+            f"{s['variant']:<12} {s['trigger_fraction']:>8.3f} {s['cost_ratio']:>12.3f} "
+            f"{s['cost_ratio_p90']:>6.3f} {'-' if base is None else f'{base:.3f}':>13} "
+            f"{s['fov_violations']:>4} {s['claims_certified']:>7}/{s['claims_void']:<7}"
+        )
+    if plot_dir is not None:
+        print(f"plot: {result['plot']}")
     return 0
 
 
@@ -236,6 +285,14 @@ def register(
     sim.add_argument("--seed", type=int, help="override [scenario] seed")
     sim.add_argument("--horizon", type=int, help="override [model] horizon")
     sim.add_argument("--sigma", type=float, help="override [trigger] sigma")
+    sim.add_argument(
+        "--sweep",
+        type=int,
+        metavar="N",
+        help="instead of one run: N random start poses and currents, every rule, a Pareto plot",
+    )
+    sim.add_argument("--sigmas", type=float, nargs="+", help="sigma values of the sweep")
+    sim.add_argument("--workers", type=int, default=2, help="processes for the sweep (default 2)")
     sim.set_defaults(func=lambda a: _sim(a, hk))
 
     bench = sub.add_parser(

@@ -165,8 +165,8 @@ class Ocp:
             raise SolverError(f"unknown OCP solver {choice!r}")
         self.solver_name = choice
         self.geometry = Geometry.from_config(cfg)
-        l_f = lipschitz_tight(cfg.limits.u_max, cfg.model.dt)
         if radii is None:
+            l_f = lipschitz_tight(cfg.limits.u_max, cfg.model.dt)
             radii = tightening_radii(n, l_f, cfg.trigger.w_bar, cfg.model.tightening_cap)
         if radii.shape != (n + 1,):
             raise SolverError(f"radii must have {n + 1} entries, got {radii.shape}")
@@ -376,36 +376,54 @@ class Ocp:
         *,
         tightened: bool = True,
         bias: FloatArray | None = None,
+        radii: FloatArray | None = None,
     ) -> tuple[float, FloatArray]:
         """Cost and constraint values ``(N, 7)`` of ``inputs`` applied from ``x0``.
 
         With ``tightened=False`` the constraints are those of the visible set itself.
         """
-        radii = self.radii if tightened else np.zeros_like(self.radii)
+        if radii is None:
+            radii = self.radii if tightened else np.zeros_like(self.radii)
         b = np.zeros(4) if bias is None else bias
         cost, g = self._eval(inputs.ravel(), x0, goal, radii, b)
         return float(cost), np.asarray(g, dtype=np.float64).reshape(self.horizon, N_CONSTRAINTS)
 
     def _violation(
-        self, x0: FloatArray, goal: FloatArray, inputs: FloatArray, bias: FloatArray | None = None
+        self,
+        x0: FloatArray,
+        goal: FloatArray,
+        inputs: FloatArray,
+        bias: FloatArray | None = None,
+        radii: FloatArray | None = None,
     ) -> tuple[float, float]:
-        cost, g = self.evaluate(x0, goal, inputs, bias=bias)
+        cost, g = self.evaluate(x0, goal, inputs, bias=bias, radii=radii)
         box = float(np.max(np.abs(inputs) - self.u_bound[None, :]))
         return cost, max(0.0, -float(g.min()), box)
 
     # ------------------------------------------------------------------ solving
+    def radii_for(self, w_bar: float) -> FloatArray:
+        """Tightening radii for a per-sample error bound ``w_bar`` (same ``L_f`` and cap)."""
+        l_f = lipschitz_tight(self.cfg.limits.u_max, self.dt)
+        return tightening_radii(self.horizon, l_f, w_bar, self.cfg.model.tightening_cap)
+
     def solve(
-        self, x0: FloatArray, goal: FloatArray, bias: FloatArray | None = None
+        self,
+        x0: FloatArray,
+        goal: FloatArray,
+        bias: FloatArray | None = None,
+        radii: FloatArray | None = None,
     ) -> OcpSolution:
         """Solve from the measured state ``x0`` to ``goal``, warm-started; falls back to IPOPT.
 
-        ``bias`` is the per-sample disturbance estimate the predictions include (default 0).
+        ``bias`` is the per-sample disturbance estimate the predictions include (default 0);
+        ``radii`` override the tightening for this solve (default ``self.radii``).
         Never raises on a numerical failure: the solution's ``success`` and ``status`` say so.
         """
         x0 = np.asarray(x0, dtype=np.float64)
         goal = np.asarray(goal, dtype=np.float64)
         b = np.zeros(4) if bias is None else np.asarray(bias, dtype=np.float64)
-        p = np.concatenate([x0, goal, self.radii, b])
+        r = self.radii if radii is None else np.asarray(radii, dtype=np.float64)
+        p = np.concatenate([x0, goal, r, b])
         w0 = self._primal_guess(x0, b)
         inputs: FloatArray
         try:
@@ -426,7 +444,7 @@ class Ocp:
             w, lam_x, lam_g = res["x"], res["lam_x"], res["lam_g"]
             iters = int(stats.get("iter_count", -1))
             inputs = self._inputs_of(np.asarray(w, dtype=np.float64).ravel())
-            cost, viol = self._violation(x0, goal, inputs, b)
+            cost, viol = self._violation(x0, goal, inputs, b, r)
             solver = "ipopt"
             if stats.get("success", False) and viol <= FEASIBILITY_TOL and math.isfinite(cost):
                 status = "fallback_ipopt" if self.solver_name != "ipopt" else "solve_succeeded"

@@ -159,7 +159,11 @@ class Scheduler:
         if self._plan is not None:
             self.ocp.shift(k - self._k_i)
         t_ocp = self.timer()
-        sol = self.ocp.solve(x, self.goal, self._bias)
+        # Predictions include the estimate b: their error per sample is at most w_bar + ||b||,
+        # and the tightening must leave that much room for the rule's tube to pass.
+        bounds = self._bounds()
+        radii = self.ocp.radii_for(bounds.tube) if self.cfg.model.observer else None
+        sol = self.ocp.solve(x, self.goal, self._bias, radii)
         timing["ocp"] = (self.timer() - t_ocp) * 1e3
         if candidate is not None and (not sol.success or sol.cost > candidate.cost):
             # The shifted plan with a hold tail is safe and no worse than what the local solver
@@ -170,7 +174,7 @@ class Scheduler:
             timing["step"] = (self.timer() - t_start) * 1e3
             return self._fault(k, stamp, f"solver_failed: {sol.status}", timing, meas.state)
         t_rule = self.timer()
-        choice = self.rule.choose(sol, self.goal, self._bounds())
+        choice = self.rule.choose(sol, self.goal, bounds)
         timing["rule"] = (self.timer() - t_rule) * 1e3
         self._plan, self._choice, self._k_i = sol, choice, k
         self._next = k + choice.d

@@ -15,17 +15,20 @@ derivation is in ``docs/triggering.md``. In short, for a candidate interval ``m`
   cost itself, i.e. the ``||x||^2`` form), the hold tail ``T(m) = m e_N' Q e_N`` and the
   deviation terms ``D(m) = sum (2 ||Q e_j|| rho_j + lambda_max(Q) rho_j^2) + ...``.
 * ``T(m)`` is what the horizon shift costs any MPC without a terminal ingredient (classic
-  pays ``T(1)`` every sample); ``D(m)`` is what not re-measuring for ``m`` samples can cost.
-  Accept ``m`` when (safety) the tube ``x^_j +- eps_j`` of every open-loop state lies inside
-  the visible set, checked exactly with the gradient bounds of ``constraints``, and
-  (performance) ``D(m) <= sigma L_Q(m) + m delta``: the worst-case loss of running open loop
-  is at most a fraction ``sigma`` of the stage cost spent meanwhile, plus a per-sample
-  allowance ``delta = N max(q) tolerance^2`` (the practical-stability level: below it the
-  disturbance, not the trigger, sets the accuracy). ``d_i`` is the largest accepted ``m``.
+  pays ``T(1)`` every sample); ``D(m)`` is what not re-measuring for ``m`` samples can cost, for
+  any disturbance within the bound. Accept ``m`` when (safety) the tube ``x^_j +- eps_j`` of
+  every open-loop state lies inside the visible set, checked exactly with the gradient bounds
+  of ``constraints``, and (performance) ``D(m) <= m lambda``: the worst-case loss per sample
+  of running open loop is at most the price ``lambda`` of a measurement,
+  ``lambda = sigma N max(q) tolerance^2`` (``sigma`` in (0, 1) is the knob: at 1 a
+  measurement is worth the cost of being ``tolerance`` off in the worst direction over the
+  horizon). ``d_i`` is the largest accepted ``m``. A price per sample, not a fraction of the
+  stage cost as in eq. 20, puts the triggers where the absolute loss is largest
+  (``docs/triggering.md`` has the measured comparison of both forms).
 
-Then ``J(k+m) <= J* - (1 - sigma) L_Q(m) + T(m) + m delta`` for every disturbance within the
-bound. The predictions may include an estimate ``b`` of the slowly varying disturbance (the
-scheduler's observer); the tube then uses ``w_bar + ||b||`` and the cost certificate an online
+Then ``J(k+m) <= J* - L_Q(m) + T(m) + m lambda`` for every disturbance within the bound. The
+predictions may include an estimate ``b`` of the slowly varying disturbance (the scheduler's
+observer); the tube then uses ``w_bar + ||b||`` and the cost certificate an online
 bound of the residual, both handed in as ``DisturbanceBounds``.
 
 The claim ``J_candidate(k+m) <= B(m)`` is checked at the next trigger by the scheduler; it is
@@ -184,7 +187,7 @@ class SelfRule:
     sigma: float
     dt: float
     d_max: int
-    delta: float
+    price: float
     name: str = "self"
 
     def open_loop_errors(
@@ -256,7 +259,7 @@ class SelfRule:
             l_q = float(stage[:m].sum())
             bound.append(j_star - l_q + m * tail_stage + dev)
             excess.append(dev)
-            allowance.append(self.sigma * l_q + m * self.delta)
+            allowance.append(m * self.price)
             safe.append(1.0 if min(open_margin[:m]) >= 0.0 else 0.0)
         accepted = [
             m
@@ -312,5 +315,5 @@ def make_rule(cfg: Config, horizon: int) -> TriggerRule:
         sigma=trig.sigma,
         dt=cfg.model.dt,
         d_max=trig.d_max if trig.d_max > 0 else horizon - 1,
-        delta=horizon * float(max(cfg.cost.q)) * trig.tolerance**2,
+        price=trig.sigma * horizon * float(max(cfg.cost.q)) * trig.tolerance**2,
     )
