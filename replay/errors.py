@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["BagError", "DecisionLogError", "GoldenMismatch", "OutputError", "ReplayError"]
+__all__ = [
+    "BagError",
+    "DecisionLogError",
+    "GoldenMismatch",
+    "OutputError",
+    "RecordError",
+    "ReplayError",
+]
 
 
 class ReplayError(Exception):
@@ -23,3 +30,8 @@ class DecisionLogError(ReplayError, ValueError):
 
 class OutputError(ReplayError, ValueError):
     """An output (bag, log, golden) cannot be written where asked; the message names the path."""
+
+
+class RecordError(ReplayError, ValueError):
+    """A simulated run cannot be recorded as asked (several runs, no camera in the loop, a frame
+    that cannot be rendered); the message names the bag and the problem."""

@@ -4,6 +4,10 @@ scheduler, exactly as ``sim`` and the live service call them.
 At each sample ``k`` the scheduler steps with a measurement function that is only called at a
 trigger; it decodes the sample's frame (the newest at or before ``t0 + k dt``) then and only
 then. Frames between triggers are read from the bag, still compressed, and dropped.
+
+The configuration is the caller's, or else the one a ``sim --record`` recording carries on
+``/sim/config`` (so a recording replays under the values it was simulated with), or else the
+built-in defaults.
 """
 
 from __future__ import annotations
@@ -11,26 +15,64 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-from controller.config import Config
+from controller.config import Config, config_digest
 from controller.records import Decision, Frame, Measurement, State
 from controller.scheduler import Scheduler
-from replay.bags import STRING, open_bag
+from replay.bags import STRING, Bag, open_bag
 from replay.decisions import (
     DECISION_TOPIC,
     TriggeredFrame,
     decisions_digest,
     read_recorded_decisions,
 )
+from replay.errors import BagError
 from replay.progress import ProgressBar
+from replay.record import CONFIG_TOPIC, RecordedConfig, config_from_json
 from replay.sampling import Sample, dt_to_ns, sample_frames
 
-__all__ = ["FrameSensor", "ReplayResult", "replay_bag"]
+__all__ = ["FrameSensor", "ReplayResult", "read_recorded_config", "replay_bag", "vision_sensor"]
 
 FrameSensor = Callable[[Frame, State | None], Measurement]
-"""The VTA on one frame with the scheduler's prior: ``VisionSensor(cfg).from_frame``."""
+"""The VTA on one frame with the scheduler's prior (see :func:`vision_sensor`)."""
+
+
+def vision_sensor(cfg: Config) -> FrameSensor:
+    """The VTA as ``sim --vision`` runs it: ``VisionSensor(cfg).from_frame``, the measurement
+    vouching for ``[vision] pose_error_m`` as ``controller.vision.loop.vision_factory`` does (the
+    trigger rule's tube starts from it, so replay must set the same bound to decide the same).
+
+    Raises:
+        VisionError: the camera or marker configuration is unusable.
+    """
+    from controller.vision.sensor import VisionSensor  # opencv only when replaying
+
+    sensor = VisionSensor(cfg)
+    bound = cfg.vision.pose_error_m
+
+    def measure(frame: Frame, prior: State | None) -> Measurement:
+        return replace(sensor.from_frame(frame, prior), error_bound=bound)
+
+    return measure
+
+
+def read_recorded_config(bag: Bag) -> RecordedConfig | None:
+    """The configuration a recording carries on ``/sim/config``, ``None`` when it has none.
+
+    Raises:
+        BagError: the topic is not a string topic, holds no message, or its payload is unusable.
+    """
+    info = bag.topics.get(CONFIG_TOPIC)
+    if info is None:
+        return None
+    where = f"{bag.path}: topic {CONFIG_TOPIC}"
+    if info.msgtype != STRING:
+        raise BagError(f"{where} is {info.msgtype}, expected {STRING}")
+    for _log_ns, text in bag.strings(CONFIG_TOPIC):
+        return config_from_json(text, where=where)
+    raise BagError(f"{where}: no message")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -43,6 +85,11 @@ class ReplayResult:
         topic: the camera topic replayed.
         frames: frames read from the bag (the stream stops early when ``steps`` caps it).
         decisions: one per sample.
+        config: the configuration replayed under.
+        config_source: where it came from: ``"bag"`` (the recording's ``/sim/config``),
+            ``"given"`` (the caller's, e.g. ``--config``) or ``"defaults"``.
+        recorded_config_digest: the digest of the configuration the bag carries, ``None`` when
+            it carries none (compare with ``config_digest(config)``).
         triggered: the frames the VTA ran on, with what it found (when asked to keep them).
         recorded: the decisions the bag carries on ``/servo/decision`` (a ``sim --record``
             recording), ``None`` when it carries none.
@@ -55,6 +102,9 @@ class ReplayResult:
     topic: str
     frames: int
     decisions: tuple[Decision, ...]
+    config: Config
+    config_source: str
+    recorded_config_digest: str | None
     triggered: tuple[TriggeredFrame, ...]
     recorded: tuple[Decision, ...] | None
     wall_s: float
@@ -76,6 +126,11 @@ class ReplayResult:
         return decisions_digest(self.decisions)
 
     @property
+    def config_digest(self) -> str:
+        """:func:`controller.config.config_digest` of the configuration replayed under."""
+        return config_digest(self.config)
+
+    @property
     def realtime_factor(self) -> float:
         """Recorded time replayed per second of wall time (``samples * dt / wall_s``)."""
         return self.samples * self.dt_s / self.wall_s if self.wall_s > 0 else float("inf")
@@ -95,6 +150,10 @@ class ReplayResult:
             "samples": self.samples,
             "triggers": self.triggers,
             "decisions_digest": self.digest,
+            "config_source": self.config_source,
+            "config_digest": self.config_digest,
+            "recorded_config_digest": self.recorded_config_digest,
+            "rule": self.config.trigger.rule,
             "wall_s": self.wall_s,
             "realtime_factor": self.realtime_factor,
             "frames_per_s": self.frames_per_s,
@@ -113,7 +172,7 @@ def _counted(
 
 def replay_bag(
     path: str | os.PathLike[str],
-    cfg: Config,
+    cfg: Config | None = None,
     *,
     topic: str | None = None,
     sensor: FrameSensor | None = None,
@@ -122,34 +181,39 @@ def replay_bag(
     quiet: bool = True,
     timer: Callable[[], float] = time.perf_counter,
 ) -> ReplayResult:
-    """Replay one bag under ``cfg`` (its trigger rule, OCP, camera and marker).
+    """Replay one bag under a configuration (its trigger rule, OCP, camera and marker).
 
     Args:
         path: the bag (MCAP, ROS 1, rosbag2).
-        cfg: the configuration.
+        cfg: the configuration; by default the one the bag carries on ``/sim/config`` (a
+            ``sim --record`` recording), else the built-in defaults.
         topic: the camera topic, required when the bag has several.
-        sensor: the VTA; by default ``controller.vision.sensor.VisionSensor(cfg).from_frame``.
+        sensor: the VTA; by default :func:`vision_sensor` of the configuration.
         steps: the most samples to replay (default: up to the last frame).
         keep_frames: keep the triggered frames and detections (for an MCAP decision log).
         quiet: no progress bar (it draws only on a terminal anyway).
         timer: the clock of the timings in decisions (never used to decide).
 
     Raises:
-        BagError: the bag is unreadable, has no usable image topic, or its stamps go backwards.
+        BagError: the bag is unreadable, has no usable image topic, its stamps go backwards, or
+            the configuration it carries is unusable (and none was given).
         VisionError: the camera or marker configuration is unusable.
         SolverError: the OCP cannot be built.
     """
-    if sensor is None:
-        from controller.vision.sensor import VisionSensor  # opencv only when replaying
-
-        sensor = VisionSensor(cfg).from_frame
-    vta: FrameSensor = sensor
-    dt_ns = dt_to_ns(cfg.model.dt)
     decisions: list[Decision] = []
     triggered: list[TriggeredFrame] = []
     counter = [0]
     with open_bag(path) as bag:
         name = bag.image_topic(topic)
+        stored = read_recorded_config(bag)
+        if cfg is not None:
+            config, config_source = cfg, "given"
+        elif stored is not None:
+            config, config_source = stored.config, "bag"
+        else:
+            config, config_source = Config(), "defaults"
+        vta: FrameSensor = sensor if sensor is not None else vision_sensor(config)
+        dt_ns = dt_to_ns(config.model.dt)
         source = f"{bag.path}: topic {name}"
         info = bag.topics.get(DECISION_TOPIC)
         recorded = (
@@ -165,7 +229,7 @@ def replay_bag(
             start = time.perf_counter()
             for sample in sample_frames(frames, dt_ns, steps=steps, source=source):
                 if sched is None:
-                    sched = Scheduler(cfg, timer=timer, t0_ns=sample.stamp_ns)
+                    sched = Scheduler(config, timer=timer, t0_ns=sample.stamp_ns)
                     start = time.perf_counter()  # the OCP build is not replay time
 
                 def measure(prior: State | None, at: Sample = sample) -> Measurement:
@@ -190,8 +254,11 @@ def replay_bag(
         topic=name,
         frames=counter[0],
         decisions=tuple(decisions),
+        config=config,
+        config_source=config_source,
+        recorded_config_digest=None if stored is None else stored.digest,
         triggered=tuple(triggered),
         recorded=recorded,
         wall_s=wall_s,
-        dt_s=cfg.model.dt,
+        dt_s=config.model.dt,
     )

@@ -64,7 +64,9 @@ def live() -> LiveRun:
         truth.append((k * dt_ns, x))
 
         def measure(prior: State | None, f: Frame = frame) -> Measurement:
-            return sensor.from_frame(f, prior)
+            # as controller.vision.loop.vision_factory measures: the VTA vouches for pose_error_m
+            meas = sensor.from_frame(f, prior)
+            return dataclasses.replace(meas, error_bound=cfg.vision.pose_error_m)
 
         decision = sched.step(k, measure)
         decisions.append(decision)
