@@ -1,8 +1,8 @@
 """Replay speed: real-time factor and frames per second on recorded bags (for ``bench``).
 
-Each bag is replayed ``repeat`` times in self-triggered mode (or whatever rule the config
-names) and the median is kept, so a cold first run (imports, first solve) does not decide the
-number; bags and config are the caller's (the sample recordings in ``data/``).
+Each bag is replayed ``repeat`` times under its recorded configuration (the sample recordings
+in ``data/bags`` are self-triggered) or the caller's, and the median is kept, so a cold first run
+(imports, first solve) does not decide the number.
 """
 
 from __future__ import annotations
@@ -10,22 +10,49 @@ from __future__ import annotations
 import os
 import statistics
 from collections.abc import Sequence
+from pathlib import Path
 
-from controller.config import Config
+from controller.config import Config, scenario_dir
 from replay.run import replay_bag
 
-__all__ = ["bench_replay"]
+__all__ = ["bench_replay", "golden_for", "sample_bags", "sample_bags_dir"]
+
+
+def sample_bags_dir() -> Path:
+    """The folder of the sample recordings (``data/bags`` of the repository)."""
+    return scenario_dir().parent / "bags"
+
+
+def sample_bags() -> list[Path]:
+    """The sample recordings: every ``*.mcap`` and ``*.bag`` in :func:`sample_bags_dir` that has
+    its golden decisions (``NAME.golden.jsonl``) beside it, sorted by name."""
+    folder = sample_bags_dir()
+    if not folder.is_dir():
+        return []
+    bags = [p for p in folder.iterdir() if p.suffix in (".mcap", ".bag") and p.is_file()]
+    return sorted(p for p in bags if golden_for(p).is_file())
+
+
+def golden_for(bag: Path) -> Path:
+    """The golden decisions file of a sample recording: ``NAME.golden.jsonl`` beside it."""
+    return bag.with_name(f"{bag.stem}.golden.jsonl")
 
 
 def bench_replay(
-    bags: Sequence[str | os.PathLike[str]], cfg: Config, *, repeat: int = 3
+    bags: Sequence[str | os.PathLike[str]], cfg: Config | None = None, *, repeat: int = 3
 ) -> dict[str, object]:
     """Replay each bag ``repeat`` times; medians of real-time factor and frames per second.
 
+    Args:
+        bags: the bags.
+        cfg: the configuration; by default each bag's recorded one (see
+            :func:`replay.run.replay_bag`).
+        repeat: replays per bag.
+
     Returns:
-        ``{"realtime_factor": f, "frames_per_s": f, "bags": [{"bag", "samples", "triggers",
-        "frames", "realtime_factor", "frames_per_s"}]}`` where the top-level numbers are the
-        smallest over the bags (the figure a claim like "at least 50x" must hold for).
+        ``{"realtime_factor": f, "frames_per_s": f, "bags": [{"bag", "rule", "samples",
+        "triggers", "frames", "realtime_factor", "frames_per_s"}]}`` where the top-level numbers
+        are the smallest over the bags (the figure a claim like "at least 50x" must hold for).
 
     Raises:
         ValueError: no bags, or ``repeat < 1``.
@@ -41,6 +68,7 @@ def bench_replay(
         rows.append(
             {
                 "bag": str(bag),
+                "rule": runs[0].config.trigger.rule,
                 "samples": runs[0].samples,
                 "triggers": runs[0].triggers,
                 "frames": runs[0].frames,

@@ -1,10 +1,13 @@
-"""Subcommands of the replay package: ``replay``.
+"""Subcommands of the replay package: ``replay``; and the hooks it hands to ``sim`` and ``bench``.
 
 ``auv-servo replay BAG [--config F] [--topic T] [--golden F] [--update-golden] [--out F] [--json]``
 
 Exit codes: 0 success; 1 a check failed (the golden file differs, or the decisions recorded in
 the bag are not reproduced); 2 bad input (a message on stderr naming the file, key or value;
 nothing is written half-way).
+
+``sim --record BAG`` and the ``replay`` section of ``bench`` live here because the controller
+may not import replay; ``bridge.cli`` passes :func:`controller_hooks` to the controller's CLI.
 """
 
 from __future__ import annotations
@@ -12,15 +15,90 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["controller_hooks", "register"]
+if TYPE_CHECKING:
+    from replay.bags import BagKind
+
+__all__ = ["bench_section", "controller_hooks", "record_hook", "register"]
+
+_SUFFIX_KIND = {".mcap": "mcap", ".bag": "rosbag1"}
+_KINDS: dict[str, BagKind] = {"mcap": "mcap", "rosbag1": "rosbag1", "rosbag2": "rosbag2"}
+_NAMES = {"mcap": "MCAP", "rosbag1": "a ROS 1 bag", "rosbag2": "a rosbag2 directory"}
 
 
 def controller_hooks() -> dict[str, Any]:
-    """Hooks that the replay package hands to the controller's ``sim`` and ``bench``."""
-    return {}
+    """Hooks that the replay package hands to the controller's ``sim`` and ``bench``:
+    ``{"record": record_hook, "bench_sections": (bench_section,)}`` (``controller.cli.Hooks``)."""
+    return {"record": record_hook, "bench_sections": (bench_section,)}
+
+
+def record_hook(path: Path, results: Sequence[Any], args: argparse.Namespace) -> None:
+    """``sim --record BAG``: write the one simulated run as a bag that ``replay BAG`` checks.
+
+    The bag holds every camera frame of the run (rendered again, byte for byte those the VTA
+    saw), the true state per sample, the live decisions and the configuration, in the container
+    ``--record-format`` names. A line on stderr says what was written.
+
+    Args:
+        path: ``--record``'s bag.
+        results: the runs (``controller.sim.RunResult``), one per ``--rule``.
+        args: the ``sim`` arguments (``vision``, ``record_format``).
+
+    Raises:
+        RecordError: several runs, no ``--vision``, or a format that contradicts the file name.
+        OutputError: the bag cannot be written.
+    """
+    from replay.errors import RecordError
+    from replay.record import record_sim_run
+
+    if len(results) != 1:
+        rules = ", ".join(str(getattr(r, "rule", "?")) for r in results)
+        raise RecordError(
+            f"--record {path}: a bag records exactly one run, got {len(results)} ({rules}); "
+            "give one --rule"
+        )
+    if not getattr(args, "vision", False):
+        raise RecordError(
+            f"--record {path} needs --vision: the bag must carry the camera frames the vision "
+            "saw, and a run without --vision had none"
+        )
+    fmt = str(getattr(args, "record_format", None) or "mcap")
+    kind = _KINDS.get(fmt)
+    if kind is None:
+        raise RecordError(f"--record-format {fmt}: expected one of {', '.join(_KINDS)}")
+    implied = _SUFFIX_KIND.get(path.suffix.lower())
+    if (implied is not None and implied != kind) or (implied is None and kind != "rosbag2"):
+        hint = (
+            f"a {path.suffix} file is {_NAMES[implied]}: use --record-format {implied}"
+            if implied is not None
+            else "name it *.mcap (MCAP) or *.bag (with --record-format rosbag1), or use "
+            "--record-format rosbag2 for a rosbag2 directory"
+        )
+        raise RecordError(f"--record {path} with --record-format {kind}: {hint}")
+    counts = record_sim_run(path, results[0], kind=kind)
+    listing = ", ".join(f"{n} on {topic}" for topic, n in counts.items())
+    print(f"auv-servo sim: recorded {path} ({kind}): {listing}", file=sys.stderr)
+
+
+def bench_section(args: argparse.Namespace) -> dict[str, object]:
+    """``bench``'s ``replay`` section: :func:`replay.bench.bench_replay` on the sample bags of
+    ``data/bags`` under their recorded (self-triggered) configuration.
+
+    Returns:
+        ``{"replay": {"realtime_factor": f, "frames_per_s": f, "bags": [...]}}``; ``{"replay":
+        None}`` with a note on stderr when there are no sample bags.
+    """
+    del args
+    from replay.bench import bench_replay, sample_bags
+
+    bags = sample_bags()
+    if not bags:
+        print("bench: replay: no sample bags in data/bags, section left out", file=sys.stderr)
+        return {"replay": None}
+    return {"replay": bench_replay(bags)}
 
 
 def _fail(msg: str) -> int:
@@ -29,7 +107,7 @@ def _fail(msg: str) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from controller.config import Config, load_config
+    from controller.config import load_config
     from controller.errors import ControllerError
     from replay.decisions import write_decisions_jsonl, write_decisions_mcap
     from replay.errors import ReplayError
@@ -47,7 +125,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.steps is not None and args.steps < 1:
         return _fail(f"--steps must be at least 1, got {args.steps}")
     try:
-        cfg = load_config(args.config) if args.config else Config()
+        cfg = load_config(args.config) if args.config else None
         golden = read_golden(args.golden) if args.golden and not args.update_golden else None
         result = replay_bag(
             args.bag,
@@ -70,10 +148,16 @@ def _replay(args: argparse.Namespace) -> int:
     failed: list[str] = []
 
     if result.recorded is not None and not args.ignore_recorded:
-        live = compare_decisions(result.decisions, result.recorded)
+        recorded = result.recorded
+        if args.steps is not None:  # a replay cut short checks the samples it decided
+            recorded = recorded[: result.samples]
+        live = compare_decisions(result.decisions, recorded)
         report["recorded_mismatches"] = live.mismatches
         if not live.ok:
-            failed.append(f"the decisions recorded in {args.bag}: {live.describe()}")
+            note = ""
+            if result.recorded_config_digest not in (None, result.config_digest):
+                note = " (replayed under another configuration than the one recorded)"
+            failed.append(f"the decisions recorded in {args.bag}{note}: {live.describe()}")
     try:
         if out is not None:
             if out.suffix == ".mcap":
@@ -104,9 +188,13 @@ def _replay(args: argparse.Namespace) -> int:
             f"{result.samples} samples, {result.triggers} triggers, "
             f"{result.realtime_factor:.1f}x real time"
         )
+        source = {"bag": f"the one recorded in the bag ({result.config.source})"}.get(
+            result.config_source, args.config or "the built-in defaults"
+        )
+        print(f"config {source}, rule {result.config.trigger.rule}, digest {result.config_digest}")
         print(f"decisions digest {result.digest}")
         if report["recorded_mismatches"] == 0:
-            print(f"reproduces the {len(result.recorded or ())} decisions recorded in the bag")
+            print(f"reproduces the {result.samples} decisions recorded in the bag")
         if report["mismatches"] == 0:
             print(f"matches golden {args.golden} ({len(golden or ())} samples)")
         if report["golden_update"]:
@@ -134,7 +222,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("bag", metavar="BAG", help="the bag file or rosbag2 directory")
     p.add_argument(
-        "--config", metavar="F", help="scenario/config TOML (default: the built-in defaults)"
+        "--config",
+        metavar="F",
+        help=(
+            "scenario/config TOML (default: the configuration a `sim --record` recording "
+            "carries, else the built-in defaults)"
+        ),
     )
     p.add_argument("--topic", metavar="T", help="camera topic, when the bag has several")
     p.add_argument(
