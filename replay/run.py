@@ -15,7 +15,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from controller.config import Config, config_digest
@@ -40,22 +40,15 @@ FrameSensor = Callable[[Frame, State | None], Measurement]
 
 
 def vision_sensor(cfg: Config) -> FrameSensor:
-    """The VTA as ``sim --vision`` runs it: ``VisionSensor(cfg).from_frame``, the measurement
-    vouching for ``[vision] pose_error_m`` as ``controller.vision.loop.vision_factory`` does (the
-    trigger rule's tube starts from it, so replay must set the same bound to decide the same).
+    """The VTA as ``sim --vision`` runs it: ``VisionSensor(cfg).from_frame`` (its measurements
+    vouch for ``[vision] pose_error_m``, which the trigger rule's tube starts from).
 
     Raises:
         VisionError: the camera or marker configuration is unusable.
     """
     from controller.vision.sensor import VisionSensor  # opencv only when replaying
 
-    sensor = VisionSensor(cfg)
-    bound = cfg.vision.pose_error_m
-
-    def measure(frame: Frame, prior: State | None) -> Measurement:
-        return replace(sensor.from_frame(frame, prior), error_bound=bound)
-
-    return measure
+    return VisionSensor(cfg).from_frame
 
 
 def read_recorded_config(bag: Bag) -> RecordedConfig | None:

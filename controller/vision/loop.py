@@ -11,7 +11,6 @@ the frames that triggers use are rendered when it is not).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import replace
 
 from controller.config import Config
 from controller.errors import VisionError
@@ -90,8 +89,7 @@ def vision_factory(cfg: Config) -> Callable[[Plant, Callable[[], int], StateAt],
                 frame = camera.frame(i, state_at)
             except VisionError:
                 return Measurement(state=None, reason="target_lost")
-            meas = camera.sensor.from_frame(frame, prior)
-            return replace(meas, error_bound=cfg.vision.pose_error_m)
+            return camera.sensor.from_frame(frame, prior)
 
         return measure
 

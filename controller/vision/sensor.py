@@ -203,6 +203,7 @@ class VisionSensor:
             reason=reason,
             vta_ms=_ms(start),
             observation=observation,
+            error_bound=self._cfg.vision.pose_error_m,
         )
 
     def check(self, state: State, reprojection_px: float, prior: State | None) -> str | None:
