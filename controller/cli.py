@@ -220,9 +220,13 @@ def _bench(args: argparse.Namespace, hooks: Hooks) -> int:
         if not quiet:
             print(f"bench: {msg}", file=sys.stderr, flush=True)
 
+    from controller.vision.bench import bench_vision
+
     ocp_rows = bench_ocp(cfg, horizons, jit=not args.no_jit, progress=say)
     step = bench_step(cfg)
-    out: dict[str, object] = {"ocp": ocp_rows, "step_us": step}
+    say("vision: decode + detect + pose on rendered 640x480 JPEG frames")
+    vision = bench_vision(n=200)
+    out: dict[str, object] = {"ocp": ocp_rows, "step_us": step, "vta_ms": vision}
     for section in hooks.bench_sections:
         out.update(section(args))
     if args.json:
