@@ -99,3 +99,18 @@ def test_bad_input_exits_2(args: list[str], needle: str) -> None:
     out = subprocess.run([*SCRIPT, "sim", *args], capture_output=True, text=True, check=False)
     assert out.returncode == 2
     assert needle in out.stderr
+
+
+def test_vision_in_the_loop_ends_near_the_state_feedback_run() -> None:
+    from controller.vision.loop import vision_factory
+
+    cfg = load_config("paper").with_rule("self")
+    feedback = simulate(cfg)
+    vision = simulate(cfg, sensor=vision_factory(cfg))
+    gap = math.dist(feedback.states[-1][:3], vision.states[-1][:3])
+    assert gap < 0.02, gap
+    m = vision.metrics
+    assert m["fov_violations"] == 0 and m["target_lost"] == 0
+    assert m["vta_ms"] is not None and m["pose_rmse_m"] is not None and m["pose_rmse_m"] < 0.02
+    # Every claim made with vision in the loop either held or was recorded as void.
+    assert m["claims_failed_at"] == []
