@@ -153,7 +153,7 @@ class Scheduler:
         if not np.all(np.isfinite(x)):
             return self._fault(k, stamp, "rejected: non-finite estimate", timing, None)
         prev_error, self._meas_error = self._meas_error, float(meas.error_bound)
-        verify, cand_inputs, void = self._verify_claim(k, x, prev_error)
+        verify, cand_inputs, void = self._verify_claim(k, x)
         self._update_observer(k, x, prev_error)
         candidate = None if cand_inputs is None else self._candidate(x, cand_inputs)
         if self._plan is not None:
@@ -181,14 +181,7 @@ class Scheduler:
         inequality = dict(choice.inequality)
         if verify:
             inequality["verify"] = verify
-        reason = void
-        if (
-            reason is None
-            and choice.guarantee == "none"
-            and choice.claim_bound is None
-            and self.rule.name == "self"
-        ):
-            reason = "no certified interval: d = 1"
+        reason = void if void is not None else choice.note
         timing["step"] = (self.timer() - t_start) * 1e3
         return Decision(
             k=k,
@@ -278,7 +271,7 @@ class Scheduler:
         )
 
     def _verify_claim(
-        self, k: int, x: FloatArray, prev_error: float
+        self, k: int, x: FloatArray
     ) -> tuple[tuple[float, ...], FloatArray | None, str | None]:
         """Check the previous trigger's claim at the measured state.
 
@@ -296,7 +289,6 @@ class Scheduler:
         # The claim bounds the measured state's distance from the plan by eps (the open-loop
         # error from the earlier measurement's error, plus this measurement's error).
         residual = float(np.linalg.norm(x - plan.states[m]))
-        del prev_error
         n = plan.inputs.shape[0]
         cand_inputs = np.zeros_like(plan.inputs)
         cand_inputs[: n - m] = plan.inputs[m:]

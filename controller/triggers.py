@@ -83,6 +83,7 @@ class TriggerChoice:
         claim_eps: the open-loop error bound ``eps_d`` that the claim assumes.
         guarantee: ``"decrease"`` (``B(d) < J*``), ``"bounded"`` or ``"none"`` (no interval
             passed, d = 1 and no claim).
+        note: why a rule that certifies its choices could not certify this one (else None).
     """
 
     d: int
@@ -90,6 +91,7 @@ class TriggerChoice:
     claim_bound: float | None = None
     claim_eps: float | None = None
     guarantee: str = "none"
+    note: str | None = None
 
 
 class TriggerRule(Protocol):
@@ -276,7 +278,9 @@ class SelfRule:
             "j_star": (j_star,),
         }
         if not accepted:
-            return TriggerChoice(d=1, inequality=inequality, guarantee="none")
+            why = "the open-loop tube leaves the visible set" if safe[0] == 0.0 else "D(1) > lambda"
+            note = f"no certified interval: {why}; d = 1"
+            return TriggerChoice(d=1, inequality=inequality, guarantee="none", note=note)
         d = accepted[-1]
         return TriggerChoice(
             d=d,
