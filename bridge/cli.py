@@ -18,13 +18,17 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _registrars() -> list[Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]]:
+    import bridge.commands
     import controller.cli
+    import controller.vision.cli
     import replay.cli
 
     hooks = controller.cli.Hooks(**replay.cli.controller_hooks())
     return [
         lambda sub: controller.cli.register(sub, hooks),
         replay.cli.register,
+        controller.vision.cli.register,
+        bridge.commands.register,
     ]
 
 
