@@ -27,6 +27,9 @@ States (:class:`~bridge.schema.ServiceState`)::
   ``hold_samples`` consecutive samples (``x`` is the decision's: measured at a trigger,
   predicted between). The controller keeps regulating (a current would push the vehicle
   off); holding is left for servoing when an error exceeds ``release_factor`` times its bound.
+- a solve that ends after the next sample's deadline does not send its command: that
+  decision commands zero (reason ``overrun: ...``) and the state is kept; see
+  :func:`run_realtime` for the guard that zeroes the vehicle while such a sample runs.
 - ``failsafe``: on a stale camera (no frame, or the newest older than ``[service]
   camera_timeout_ms``, checked every sample), a lost vehicle link (``link_ok`` false or a
   command refused), or a faulty trigger: ``target_lost``, ``rejected: ...``, ``bad_frame:
@@ -198,6 +201,8 @@ _COUNTERS = (
     "publish_errors",
     "notify_errors",
     "status_errors",
+    "late_decisions",
+    "guard_zeros",
 )
 
 
@@ -263,6 +268,8 @@ class Service:
         self._used: RawFrame | None = None
         self._taken_ns = 0
         self._last_k = -1
+        self._send_by_ns: int | None = None
+        self._guard_zeros = 0
         self._lock = threading.Lock()
         self._snapshot = self._status_now()
         self.endpoints = ServiceEndpoints(session, self.vehicle, status=self.status)
@@ -454,6 +461,13 @@ class Service:
             reason = dec.reason or "target_lost"
             self._failsafe(reason)
             return replace(dec, command=ZERO_COMMAND, reason=reason)
+        if self._send_by_ns is not None and (late := time.monotonic_ns() - self._send_by_ns) > 0:
+            # Its command would start a sample late, after the vehicle ran the previous one a
+            # sample too long: send a zero instead (the next sample goes on with the plan).
+            self._counters["late_decisions"] += 1
+            self._zero_link()
+            why = f"overrun: decided {late / 1e6:.0f} ms after the next deadline; zero setpoint"
+            return replace(dec, command=ZERO_COMMAND, reason=_join(dec.reason, why))
         if self.link is not None:
             if not self.link.send_command(dec.command):
                 reason = "vehicle_link_lost: the link refused the command"
@@ -464,18 +478,24 @@ class Service:
         self._update_hold(dec)
         return dec
 
-    def step(self, k: int, now_ns: int | None = None) -> dict[str, Any]:
+    def step(
+        self, k: int, now_ns: int | None = None, *, send_by_ns: int | None = None
+    ) -> dict[str, Any]:
         """Run sample ``k``: apply the commands that arrived, decide, command, publish, record.
 
         Args:
             k: the sample index (stamp ``t0_ns + k * dt``); increasing, gaps allowed.
             now_ns: the monotonic clock now (``time.monotonic_ns()``, the clock of frame
                 arrivals), for the camera staleness check; default the clock itself.
+            send_by_ns: a monotonic time after which the scheduler's command is too late to
+                send (the realtime loop passes the next sample's deadline): the decision then
+                commands zero, with an ``overrun: ...`` reason. ``None``: no limit (lockstep).
 
         Returns:
             The schema-1 decision payload that was published.
         """
         now_ns = time.monotonic_ns() if now_ns is None else now_ns
+        self._send_by_ns = send_by_ns
         before = self._state
         notes = self._apply_commands()
         self._frame = self.endpoints.latest_frame()
@@ -502,6 +522,7 @@ class Service:
         c["status_errors"] = self.endpoints.status_errors
         c["overruns"] = self.stats.overruns
         c["skipped_samples"] = self.stats.skipped
+        c["guard_zeros"] = self._guard_zeros
         self._last_k = k
         with self._lock:
             self._snapshot = self._status_now()
@@ -562,6 +583,12 @@ class Service:
         """A zero setpoint to the vehicle (the SIGTERM path), whatever the state."""
         self._zero_link()
 
+    def guard_zero(self) -> None:
+        """A zero setpoint from the loop's guard thread: a sample is still running at the next
+        sample's deadline (a slow solve). Thread-safe."""
+        self._guard_zeros += 1
+        self._zero_link()
+
     def close(self) -> None:
         """Undeclare the endpoints (the liveliness token goes first). Idempotent."""
         self.endpoints.close()
@@ -572,6 +599,48 @@ def _stderr(text: str) -> None:
 
 
 # ---------------------------------------------------------------------- the loops
+
+
+class _Guard:
+    """Calls ``action`` on its own thread when the time it is armed for passes unarmed."""
+
+    def __init__(self, action: Callable[[], None]) -> None:
+        self._action = action
+        self._cond = threading.Condition()
+        self._due: int | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="serve-guard", daemon=True)
+        self._thread.start()
+
+    def arm(self, due_ns: int) -> None:
+        with self._cond:
+            self._due = due_ns
+            self._cond.notify()
+
+    def disarm(self) -> None:
+        with self._cond:
+            self._due = None
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                if self._closed:
+                    return
+                if self._due is None:
+                    self._cond.wait()
+                    continue
+                remaining = self._due - time.monotonic_ns()
+                if remaining > 0:
+                    self._cond.wait(remaining / 1e9)
+                    continue
+                self._due = None
+            self._action()
 
 
 def run_realtime(
@@ -585,8 +654,11 @@ def run_realtime(
 
     Deadlines are absolute, so the sample times do not drift. A sample that ends after the
     next deadline is an overrun: the loop does not run the missed samples back to back, it
-    skips to the first deadline still ahead. Decision stamps are the wall clock at sample 0
-    plus ``k * dt``.
+    skips to the first deadline still ahead. A command decided after the next deadline is not
+    sent (the decision commands zero, see :meth:`Service.step`), and with a vehicle link a
+    guard thread sends a zero setpoint as soon as a sample is still running at the next
+    deadline, so the vehicle does not run an old command on while the solver is slow.
+    Decision stamps are the wall clock at sample 0 plus ``k * dt``.
 
     Returns:
         ``service.stats`` (lateness of every sample run, overruns, skipped samples).
@@ -596,25 +668,34 @@ def run_realtime(
     t0 = clock()
     service.start_clock(time.time_ns())
     end = None if not duration_s else t0 + round(duration_s * 1e9)
+    guard = _Guard(service.guard_zero) if service.link is not None else None
     k = 0
-    while not stop.is_set():
-        deadline = t0 + k * dt_ns
-        if end is not None and deadline >= end:
-            break
-        now = clock()
-        if now < deadline:
-            if stop.wait((deadline - now) / 1e9):
+    try:
+        while not stop.is_set():
+            deadline = t0 + k * dt_ns
+            if end is not None and deadline >= end:
                 break
             now = clock()
-        stats.lateness_ns.append(now - deadline)
-        service.step(k, now)
-        nxt = k + 1
-        done = clock()
-        if done >= t0 + nxt * dt_ns:
-            ahead = (done - t0) // dt_ns + 1
-            service.note_overrun(ahead - nxt)
-            nxt = ahead
-        k = nxt
+            if now < deadline:
+                if stop.wait((deadline - now) / 1e9):
+                    break
+                now = clock()
+            stats.lateness_ns.append(now - deadline)
+            if guard is not None:
+                guard.arm(deadline + dt_ns)
+            service.step(k, now, send_by_ns=deadline + dt_ns)
+            if guard is not None:
+                guard.disarm()
+            nxt = k + 1
+            done = clock()
+            if done >= t0 + nxt * dt_ns:
+                ahead = (done - t0) // dt_ns + 1
+                service.note_overrun(ahead - nxt)
+                nxt = ahead
+            k = nxt
+    finally:
+        if guard is not None:
+            guard.close()
     return stats
 
 

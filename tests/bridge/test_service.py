@@ -12,6 +12,7 @@ import json
 import math
 import socket
 import struct
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -33,7 +34,7 @@ from bridge.schema import (
     encode_compressed_image,
     validate_decision_payload,
 )
-from bridge.service import Service, ServiceOptions
+from bridge.service import Service, ServiceOptions, run_realtime
 from bridge.transport import VehicleKeys, open_session
 from controller.config import Config, config_digest, load_config, parse_config
 from controller.records import (
@@ -123,7 +124,12 @@ class Rig:
 
 @contextmanager
 def _rig(
-    tmp_path: Path, cfg: Config, *, link: MavlinkAdapter | None = None, **options: Any
+    tmp_path: Path,
+    cfg: Config,
+    *,
+    link: MavlinkAdapter | None = None,
+    cls: type[Service] = Service,
+    **options: Any,
 ) -> Iterator[Rig]:
     ep = f"tcp/127.0.0.1:{free_port()}"
     vehicle = open_session(replace(cfg, zenoh=replace(cfg.zenoh, listen=(ep,))))
@@ -135,7 +141,7 @@ def _rig(
         lambda s: decisions.append(validate_decision_payload(json.loads(s.payload.to_bytes()))),
     )
     recorder = FlightRecorder(tmp_path / "state", max_bytes=1 << 24, chunk_bytes=1024)
-    svc = Service(
+    svc = cls(
         cfg,
         vehicle,
         recorder=recorder,
@@ -481,6 +487,95 @@ def test_a_lost_vehicle_link_is_a_failsafe_and_stop_zeroes_the_setpoint(tmp_path
             assert p["reason"] == "vehicle_link_lost: no heartbeat from the vehicle"
             assert adapter.status().setpoint == ZERO_COMMAND
             assert rig.status()["vehicle_link"] is False
+    finally:
+        adapter.close()
+        server.close()
+
+
+class JumpyService(Service):
+    """The real service on a clock that jumps 0.4 s after sample 2 (a stall the loop sees)."""
+
+    offset_ns = 0
+
+    def step(
+        self, k: int, now_ns: int | None = None, *, send_by_ns: int | None = None
+    ) -> dict[str, Any]:
+        out = super().step(k, now_ns, send_by_ns=send_by_ns)
+        if k == 2:
+            JumpyService.offset_ns += 400_000_000
+        return out
+
+
+def test_the_realtime_loop_keeps_absolute_deadlines_and_skips_after_an_overrun(
+    tmp_path: Path,
+) -> None:
+    with _rig(tmp_path, paper_short(), cls=JumpyService) as rig:
+        JumpyService.offset_ns = 0
+        stats = run_realtime(
+            rig.svc,
+            threading.Event(),
+            duration_s=1.0,
+            clock=lambda: time.monotonic_ns() + JumpyService.offset_ns,
+        )
+        # Deadlines 0, 0.15, ..., 0.9 s; sample 2 ends 0.4 s late (at 0.7 s on the loop's
+        # clock), so 3 and 4 are skipped, not run back to back, and 5 runs on time.
+        assert wait_for(lambda: len(rig.decisions) == 5)
+        ks = [p["k"] for p in rig.decisions]
+        assert ks == [0, 1, 2, 5, 6]
+        assert (stats.overruns, stats.skipped, len(stats.lateness_ns)) == (1, 2, 5)
+        t0 = rig.decisions[0]["stamp_ns"]
+        assert [p["stamp_ns"] - t0 for p in rig.decisions] == [k * 150_000_000 for k in ks]
+        assert abs(t0 - time.time_ns()) < 10e9  # sample 0 is stamped with the wall clock
+        status = rig.status()["counters"]
+        assert (status["overruns"], status["skipped_samples"]) == (1, 2)
+
+
+class SlowService(Service):
+    """The real service, whose sample 1 stalls for two sample periods (a slow solve)."""
+
+    def step(
+        self, k: int, now_ns: int | None = None, *, send_by_ns: int | None = None
+    ) -> dict[str, Any]:
+        if k == 1:
+            time.sleep(0.3)
+        return super().step(k, now_ns, send_by_ns=send_by_ns)
+
+
+def test_a_stalled_sample_zeroes_the_vehicle_and_its_late_command_is_not_sent(
+    tmp_path: Path,
+) -> None:
+    port = free_port(socket.SOCK_DGRAM)
+    cfg = paper_short(camera_timeout_ms=5000.0)
+    mav = replace(
+        cfg.mavlink,
+        url=f"udpin:127.0.0.1:{port}",
+        sim_url=f"udpout:127.0.0.1:{port}",
+        heartbeat_timeout_s=1.5,
+    )
+    cfg = replace(cfg, mavlink=mav)
+    server = VehicleSimServer(VehicleSim(cfg), mav)
+    server.start()
+    adapter = MavlinkAdapter(mav)
+    adapter.start()
+    try:
+        adapter.connect(timeout_s=5.0)
+        adapter.arm()
+        adapter.set_mode("GUIDED")
+        with _rig(tmp_path, cfg, link=adapter, cls=SlowService) as rig:
+            rig.command({"command": "start"})
+            rig.send_frame(rig.frame(START_POSE, 0))
+            stats = run_realtime(rig.svc, threading.Event(), duration_s=0.7)
+            assert wait_for(lambda: len(rig.decisions) == 3)
+            p0, p1, p4 = rig.decisions
+            assert [p["k"] for p in rig.decisions] == [0, 1, 4]
+            assert (stats.overruns, stats.skipped) == (1, 2)
+            assert p0["command"] != [0.0, 0.0, 0.0]
+            assert (p1["state"], p1["triggered"], p1["command"]) == ("servoing", True, [0.0] * 3)
+            assert p1["reason"].startswith("overrun: decided "), p1["reason"]
+            assert p1["reason"].endswith(" ms after the next deadline; zero setpoint")
+            assert p4["command"] != [0.0, 0.0, 0.0]  # the next sample goes on
+            counters = rig.svc.counters
+            assert (counters["late_decisions"], counters["guard_zeros"]) == (1, 1)
     finally:
         adapter.close()
         server.close()
