@@ -251,12 +251,16 @@ class RealtimeCamera:
     """A plant advanced every ``dt`` of wall time under the newest commanded input, and a camera
     that publishes a frame of its pose every ``1 / rate_hz`` s (stamped with the wall clock).
 
+    With ``state_of`` the pose comes from elsewhere instead (``vehicle-sim``:
+    ``state_of=lambda: server.snapshot().state``), and the decisions only count.
+
     Args:
         session: an open Zenoh session (closed by the caller).
         cfg: the scenario (as for :class:`LockstepPlant`).
-        send_start: send ``start`` once the service is seen.
+        send_start: send ``start`` after the first frame.
         restart_on_failsafe: send ``start`` again (at most once a second) after a decision in
             ``failsafe``.
+        state_of: the true pose now; default the own plant.
     """
 
     def __init__(
@@ -266,8 +270,10 @@ class RealtimeCamera:
         *,
         send_start: bool = True,
         restart_on_failsafe: bool = False,
+        state_of: Callable[[], State] | None = None,
     ) -> None:
         self.cfg = cfg
+        self.state_of = state_of
         self.vehicle = cfg.service.vehicle
         self.keys = VehicleKeys.of(self.vehicle)
         self.camera = SimCamera(cfg)
@@ -318,10 +324,15 @@ class RealtimeCamera:
                             last_restart = time.monotonic()
                 continue
             if now >= next_step:
-                plant.step(np.asarray(command, dtype=np.float64))
+                if self.state_of is None:
+                    plant.step(np.asarray(command, dtype=np.float64))
                 next_step += cam.dt_ns
             if now >= next_frame:
-                x = State(*(float(v) for v in plant.x))
+                x = (
+                    State(*(float(v) for v in plant.x))
+                    if self.state_of is None
+                    else self.state_of()
+                )
                 try:
                     frame, _ = cam.sensor.render(
                         x, seed=frame_seed(cfg.scenario.seed, i), stamp_ns=time.time_ns()
