@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from bridge.framepub import wait_for_service
+from bridge.framepub import RealtimeCamera, wait_for_service
 from bridge.mavlink.adapter import MavlinkAdapter
 from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
 from bridge.recorder import FlightRecorder, read_flight
@@ -490,6 +490,25 @@ def test_a_lost_vehicle_link_is_a_failsafe_and_stop_zeroes_the_setpoint(tmp_path
     finally:
         adapter.close()
         server.close()
+
+
+def test_the_realtime_camera_shows_an_outside_pose_and_starts_the_service_after_a_frame(
+    rig: Rig,
+) -> None:
+    camera = RealtimeCamera(rig.shore, rig.cfg, state_of=lambda: GOAL)
+    thread = threading.Thread(
+        target=camera.run, args=(threading.Event(),), kwargs={"duration_s": 0.35}
+    )
+    thread.start()
+    thread.join(timeout=10.0)
+    camera.close()
+    # 10 Hz for 0.35 s: frames due at 0, 0.1, 0.2, 0.3 s (fewer if rendering falls behind,
+    # never a burst of more).
+    assert 1 <= rig.svc.endpoints.frames_received <= 4
+    assert wait_for(lambda: rig.svc.poll_commands() == 1)
+    p = rig.step(0)
+    assert (p["state"], p["triggered"]) == ("servoing", True)
+    assert math.dist(p["x"][:3], GOAL[:3]) < 0.03
 
 
 class JumpyService(Service):
