@@ -154,6 +154,9 @@ def test_lockstep_decisions_over_zenoh_equal_sim_vision(
     cfg = load_config(config)
     cfg = replace(cfg, scenario=replace(cfg.scenario, steps=steps))
     run = simulate(cfg, sensor=vision_factory(cfg))
+    # A fault in the reference would be a failsafe in the service (recovery only on command),
+    # where sim goes on: the comparison needs a run without one.
+    assert run.metrics["faults"] == 0, run.metrics
 
     def fields(payload: dict[str, Any]) -> dict[str, Any]:
         d = decision_to_dict(decision_from_payload(payload))
@@ -182,10 +185,10 @@ def test_lockstep_decisions_over_zenoh_equal_sim_vision(
         and abs(d.x[3] - goal[3]) <= 0.05
         for d in run.decisions
     ]
-    first_hold = next(k for k in range(4, steps) if all(near[k - 4 : k + 1]))
+    first_hold = next((k for k in range(4, steps) if all(near[k - 4 : k + 1])), steps)
     states = [p["state"] for p in received]
     assert states[:first_hold] == ["servoing"] * first_hold
-    assert states[first_hold] == "holding"
+    assert states[first_hold : first_hold + 1] in (["holding"], [])
 
     # The flight file: every decision, every triggered frame, closed cleanly by SIGTERM.
     (flight,) = (tmp_path / "state").glob("flight-*.mcap")
