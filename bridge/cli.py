@@ -23,13 +23,27 @@ def _registrars() -> list[Callable[[argparse._SubParsersAction[argparse.Argument
     import controller.vision.cli
     import replay.cli
 
-    hooks = controller.cli.Hooks(**replay.cli.controller_hooks())
+    from_replay = replay.cli.controller_hooks()
+    hooks = controller.cli.Hooks(
+        record=from_replay.get("record"),
+        bench_sections=(*from_replay.get("bench_sections", ()), _bench_service),
+    )
     return [
         lambda sub: controller.cli.register(sub, hooks),
         replay.cli.register,
         controller.vision.cli.register,
         bridge.commands.register,
     ]
+
+
+def _bench_service(args: argparse.Namespace) -> dict[str, object]:
+    """The live service's section of ``bench``: frame-to-decision latency and loop jitter."""
+    seconds = float(getattr(args, "service_seconds", 120.0))
+    if seconds <= 0:
+        return {}
+    from bridge.bench import bench_service
+
+    return {"service": bench_service(duration_s=seconds)}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -312,5 +312,11 @@ def register(
         "--horizon", type=int, action="append", help="horizons to time (default 6, 12, 25)"
     )
     bench.add_argument("--no-jit", action="store_true", help="skip the JIT-compiled variants")
+    bench.add_argument(
+        "--service-seconds",
+        type=float,
+        default=120.0,
+        help="how long the live-service section runs (0 skips it; default 120 s)",
+    )
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=lambda a: _bench(a, hk))

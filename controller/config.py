@@ -270,13 +270,13 @@ class TriggerConfig:
     """
 
     rule: str = "self"
-    sigma: float = 0.3
+    sigma: float = 0.7
     period: int = 2
     w_bar: float = 0.0075
     epsilon0: float = 1.0
     d_max: int = 0
     tolerance: float = 0.1
-    adapt_w: bool = True
+    adapt_w: bool = False
     w_safety: float = 2.0
     w_window: int = 10
 

@@ -107,8 +107,8 @@ def _fatrop_options(jit: bool) -> dict[str, Any]:
     return opts
 
 
-def _ipopt_options() -> dict[str, Any]:
-    return {
+def _ipopt_options(max_wall_time: float | None = None) -> dict[str, Any]:
+    opts: dict[str, Any] = {
         "print_time": False,
         "error_on_fail": False,
         "ipopt": {
@@ -124,6 +124,11 @@ def _ipopt_options() -> dict[str, Any]:
             "bound_relax_factor": 1e-10,
         },
     }
+    if max_wall_time is not None:
+        # A fallback must not outlive its sample: past this it fails, and the fault is a zero
+        # command (the live service measured 1-3 s fallbacks without a cap).
+        opts["ipopt"]["max_wall_time"] = max_wall_time
+    return opts
 
 
 def _jit_options() -> dict[str, Any]:
@@ -280,7 +285,8 @@ class Ocp:
             "lbg": ca.DM(lbg),
             "ubg": ca.DM(ubg),
         }
-        self._ipopt = ca.nlpsol("ocp_ipopt", "ipopt", nlp, _ipopt_options())
+        self._ipopt = ca.nlpsol("ocp_ipopt", "ipopt", nlp, _ipopt_options(0.5 * self.dt))
+        self._ipopt_ref = ca.nlpsol("ocp_ipopt_ref", "ipopt", nlp, _ipopt_options())
         if self.solver_name == "ipopt":
             fast = self._ipopt
         # One Function around the fast solve and its independent check: Python pays one call,
@@ -477,8 +483,8 @@ class Ocp:
         self._v_guess = np.zeros((self.horizon, 3))
         w0 = self._primal_guess(x0)
         self._v_guess = saved
-        res = self._ipopt(x0=w0, p=p, **self._bounds)
-        stats = self._ipopt.stats()
+        res = self._ipopt_ref(x0=w0, p=p, **self._bounds)
+        stats = self._ipopt_ref.stats()
         inputs = self._inputs_of(np.asarray(res["x"], dtype=np.float64).ravel())
         cost, viol = self._violation(x0, goal, inputs)
         ok = bool(stats.get("success", False)) and viol <= FEASIBILITY_TOL
