@@ -1,13 +1,24 @@
-"""The ``vehicle-sim`` subcommand: a simulated ArduSub vehicle on a MAVLink link."""
+"""The ``vehicle-sim`` subcommand: a simulated ArduSub vehicle on a MAVLink link, with its camera
+on Zenoh."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
-from dataclasses import replace
+import time
+from dataclasses import dataclass, replace
 from types import FrameType
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from bridge.mavlink.camera import VehicleCamera
+    from bridge.mavlink.vehicle_sim import VehicleSimServer
+    from controller.config import Config, MavlinkConfig
 
 __all__ = ["register", "run_vehicle_sim"]
 
@@ -16,13 +27,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``vehicle-sim`` to the ``auv-servo`` subcommands."""
     parser = sub.add_parser(
         "vehicle-sim",
-        help="simulated ArduSub vehicle: the autopilot side of MAVLink over the perturbed plant",
+        help="simulated ArduSub vehicle: MAVLink autopilot side and camera over a perturbed plant",
         description=(
             "Speak MAVLink 2 as ArduSub does (HEARTBEAT as MAV_TYPE_SUBMARINE, COMMAND_ACK for "
             "arm and mode, GUIDED velocity setpoints and MANUAL_CONTROL, the 3 s setpoint "
             "timeout, ATTITUDE and LOCAL_POSITION_NED) while integrating the perturbed plant "
-            "from [start] with a lagging setpoint follower ([mavlink] sim_tau_s, sim_gain). "
-            "Runs until SIGINT/SIGTERM or --duration. Exit codes: 0 ok, 2 bad input."
+            "from [start] with a lagging setpoint follower ([mavlink] sim_tau_s, sim_gain), and "
+            "publish rendered camera frames of its true pose on auv/<vehicle>/camera/image over "
+            "Zenoh at [camera] rate_hz (CDR CompressedImage, wall-clock stamps). SIGUSR1 stops "
+            "the camera stream, the next SIGUSR1 starts it again. Runs until SIGINT/SIGTERM or "
+            "--duration. Exit codes: 0 ok, 2 bad input."
         ),
     )
     parser.add_argument("--config", metavar="F", help="scenario/service TOML file or name")
@@ -37,9 +51,63 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="MAVLink 2 signing key file, mode 0600 (default [mavlink] signing_key)",
     )
     parser.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="Zenoh endpoint for the camera, besides [zenoh] connect (repeatable)",
+    )
+    parser.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="EP",
+        help="Zenoh endpoint to listen on (default none: [zenoh] listen is the service's)",
+    )
+    parser.add_argument("--vehicle", metavar="ID", help="vehicle id (default [service] vehicle)")
+    parser.add_argument(
+        "--no-camera",
+        dest="camera",
+        action="store_false",
+        help="no camera frames, no Zenoh session: MAVLink only",
+    )
+    parser.add_argument(
+        "--camera-off",
+        action="store_true",
+        help="start with the camera stream stopped (SIGUSR1 starts it)",
+    )
+    parser.add_argument(
+        "--arm", action="store_true", help="boot armed (as if the pilot had armed it)"
+    )
+    parser.add_argument(
+        "--mode",
+        metavar="NAME",
+        default="MANUAL",
+        help="ArduSub mode to boot in, e.g. GUIDED (default MANUAL, as ArduSub boots)",
+    )
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help=(
+            "one JSON object per line on stdout: camera on/off and setpoint zero/non-zero "
+            "events, and the vehicle's state every 1/--state-hz s"
+        ),
+    )
+    parser.add_argument(
+        "--state-hz",
+        type=float,
+        default=10.0,
+        metavar="HZ",
+        help="rate of the state lines with --json (default 10; 0: none)",
+    )
+    parser.add_argument(
         "--duration", type=float, default=0.0, metavar="S", help="stop after S seconds (0: never)"
     )
     parser.set_defaults(func=run_vehicle_sim)
+
+
+class _BadInputError(Exception):
+    """A bad option or config value; the message names it."""
 
 
 def _fail(msg: str) -> int:
@@ -47,52 +115,227 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def run_vehicle_sim(args: argparse.Namespace) -> int:
-    """Handler of ``vehicle-sim``: 0 after a clean stop, 2 on bad input (message on stderr)."""
-    from bridge.errors import BridgeError
-    from bridge.mavlink.signing import load_signing_key
-    from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
+class _Lines:
+    """JSON lines on stdout from several threads, one whole line at a time."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._lock = threading.Lock()
+
+    def __call__(self, obj: dict[str, Any]) -> None:
+        if not self.enabled:
+            return
+        line = json.dumps(obj, separators=(",", ":")) + "\n"
+        with self._lock:
+            sys.stdout.write(line)
+            sys.stdout.flush()
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Settings:
+    config: Config
+    mavlink: MavlinkConfig
+    mode: str
+    camera: bool
+
+
+def _settings(args: argparse.Namespace) -> _Settings:
+    """The config with the command line applied.
+
+    Raises:
+        _BadInputError: naming the option, file or key.
+    """
+    from bridge.mavlink.link import ARDUSUB_MODES
     from controller.config import Config, load_config
     from controller.errors import ConfigError
 
     try:
         config = load_config(args.config) if args.config else Config()
     except ConfigError as err:
-        return _fail(str(err))
+        raise _BadInputError(str(err)) from err
     mcfg = config.mavlink
-    if args.mavlink:
-        try:
-            mcfg = replace(mcfg, sim_url=args.mavlink)
-        except ConfigError as err:
-            return _fail(f"--mavlink: {err}")
-    if not (args.duration >= 0):
-        return _fail(f"--duration must be >= 0, got {args.duration}")
-    key_path = args.signing_key or (config.resolve(mcfg.signing_key) if mcfg.signing_key else "")
     try:
-        key = load_signing_key(key_path) if key_path else None
-        server = VehicleSimServer(VehicleSim(config), mcfg, signing_key=key)
-        server.open()
-    except BridgeError as err:
-        return _fail(str(err))
+        if args.mavlink:
+            mcfg = replace(mcfg, sim_url=args.mavlink)
+    except ConfigError as err:
+        raise _BadInputError(f"--mavlink: {err}") from err
+    try:
+        if args.vehicle:
+            config = replace(config, service=replace(config.service, vehicle=args.vehicle))
+    except ConfigError as err:
+        raise _BadInputError(f"--vehicle: {err}") from err
+    if not (args.duration >= 0):
+        raise _BadInputError(f"--duration must be >= 0, got {args.duration}")
+    if not (args.state_hz >= 0):
+        raise _BadInputError(f"--state-hz must be >= 0, got {args.state_hz}")
+    mode = args.mode.upper()
+    if mode not in ARDUSUB_MODES:
+        raise _BadInputError(
+            f"--mode: unknown ArduSub mode {args.mode!r} ({', '.join(ARDUSUB_MODES)})"
+        )
+    z = config.zenoh
+    camera = bool(args.camera)
+    if camera and not (args.connect or args.listen or z.connect or z.scouting or z.config):
+        print(
+            "vehicle-sim: camera off: no Zenoh endpoint (give --connect EP, or --no-camera)",
+            file=sys.stderr,
+            flush=True,
+        )
+        camera = False
+    return _Settings(config=replace(config, mavlink=mcfg), mavlink=mcfg, mode=mode, camera=camera)
 
-    stop = threading.Event()
 
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
+def _server(args: argparse.Namespace, s: _Settings, emit: _Lines) -> VehicleSimServer:
+    """The simulated vehicle on its open MAVLink link, booted armed or not in ``s.mode``.
+
+    Raises:
+        BridgeError: on a bad signing key or a link that cannot be opened.
+    """
+    from bridge.mavlink.link import ARDUSUB_MODES
+    from bridge.mavlink.signing import load_signing_key
+    from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
+
+    mcfg = s.mavlink
+    key_path = args.signing_key or (s.config.resolve(mcfg.signing_key) if mcfg.signing_key else "")
+    key = load_signing_key(key_path) if key_path else None
+    sim = VehicleSim(s.config)
+    sim.set_mode(ARDUSUB_MODES[s.mode])
+    sim.arm(bool(args.arm))
+    server = VehicleSimServer(sim, mcfg, signing_key=key, on_event=emit)
+    server.open()
+    return server
+
+
+def _camera(
+    args: argparse.Namespace, s: _Settings, server: VehicleSimServer, emit: _Lines
+) -> tuple[zenoh.Session, VehicleCamera]:
+    """The Zenoh session and the camera over the server's true pose.
+
+    Raises:
+        BridgeError, ControllerError, ValueError: on a bad ``[zenoh]``, camera or vehicle id.
+    """
+    from bridge.errors import BridgeError
+    from bridge.mavlink.camera import VehicleCamera
+    from bridge.transport import open_session
+    from controller.errors import ControllerError
+
+    session = open_session(s.config, connect=args.connect, listen=args.listen)
+    try:
+        camera = VehicleCamera(
+            session,
+            s.config,
+            lambda: server.snapshot().state,
+            enabled=not args.camera_off,
+            on_event=emit,
+        )
+    except (BridgeError, ControllerError, ValueError):
+        session.close()  # type: ignore[no-untyped-call]
+        raise
+    return session, camera
+
+
+def _state_lines(
+    server: VehicleSimServer,
+    camera: VehicleCamera | None,
+    emit: _Lines,
+    period_s: float,
+    stop: threading.Event,
+) -> None:
+    while not stop.wait(period_s):
+        snap = server.snapshot()
+        emit(
+            {
+                "event": "state",
+                "wall_ns": time.time_ns(),
+                "time_s": snap.time_s,
+                "x": list(snap.state),
+                "body_velocity": list(snap.body_velocity),
+                "setpoint": list(snap.setpoint),
+                "armed": snap.armed,
+                "mode": snap.mode,
+                "camera": None if camera is None else camera.enabled,
+                "frames": None if camera is None else camera.published,
+            }
+        )
+
+
+def _on_signals(stop: threading.Event, camera: VehicleCamera | None) -> None:
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def on_stop(signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, on_signal)
-        signal.signal(signal.SIGINT, on_signal)
+    def on_usr1(signum: int, _frame: FrameType | None) -> None:
+        # Off the signal handler: toggling takes locks that the interrupted code may hold.
+        if camera is not None:
+            threading.Thread(target=camera.toggle, name="camera-toggle").start()
+
+    signal.signal(signal.SIGTERM, on_stop)
+    signal.signal(signal.SIGINT, on_stop)
+    signal.signal(signal.SIGUSR1, on_usr1)
+
+
+def run_vehicle_sim(args: argparse.Namespace) -> int:
+    """Handler of ``vehicle-sim``: 0 after a clean stop, 2 on bad input (message on stderr)."""
+    from bridge.errors import BridgeError
+    from controller.errors import ControllerError
+
+    emit = _Lines(args.json)
+    try:
+        s = _settings(args)
+        server = _server(args, s, emit)
+    except (_BadInputError, BridgeError) as err:
+        return _fail(str(err))
+    session: zenoh.Session | None = None
+    camera: VehicleCamera | None = None
+    if s.camera:
+        try:
+            session, camera = _camera(args, s, server, emit)
+        except (BridgeError, ControllerError, ValueError) as err:
+            server.close()
+            return _fail(str(err))
+    stop = threading.Event()
+    _on_signals(stop, camera)
+    mcfg, cfg = s.mavlink, s.config
+    cam_text = (
+        "no camera"
+        if camera is None
+        else f"camera {cfg.camera.rate_hz:g} Hz on auv/{cfg.service.vehicle}/camera/image"
+        + (" (stopped)" if args.camera_off else "")
+    )
     print(
         f"vehicle-sim: system {mcfg.target_system} on {server.url}, "
-        f"signing {'on' if key else 'off'}, tau {mcfg.sim_tau_s:g} s, gain {mcfg.sim_gain:g}",
+        f"signing {'on' if args.signing_key or mcfg.signing_key else 'off'}, "
+        f"tau {mcfg.sim_tau_s:g} s, gain {mcfg.sim_gain:g}, "
+        f"{'armed' if args.arm else 'disarmed'} in {s.mode}, {cam_text}",
         file=sys.stderr,
         flush=True,
     )
+    state_thread = None
+    if args.json and args.state_hz > 0:
+        state_thread = threading.Thread(
+            target=_state_lines,
+            args=(server, camera, emit, 1.0 / args.state_hz, stop),
+            name="vehicle-sim-state",
+            daemon=True,
+        )
+        state_thread.start()
+    if camera is not None:
+        camera.start()
     try:
         server.run(stop, args.duration or None)
     finally:
+        stop.set()
+        frames = 0
+        if camera is not None:
+            frames = camera.published
+            camera.close()
+        if session is not None:
+            session.close()  # type: ignore[no-untyped-call]
+        if state_thread is not None:
+            state_thread.join(timeout=2.0)
         counters = server.counters()
         server.close()
-    print(f"vehicle-sim: stopped ({counters})", file=sys.stderr, flush=True)
+    print(f"vehicle-sim: stopped ({frames} frames; {counters})", file=sys.stderr, flush=True)
     return 0

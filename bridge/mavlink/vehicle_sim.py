@@ -3,7 +3,8 @@
 :class:`VehicleSim` is the pure core (no I/O, no clock): ArduSub's arming and custom modes,
 the setpoints it takes, and a setpoint follower over :class:`controller.model.Plant`.
 :class:`VehicleSimServer` puts it on a MAVLink link and runs it in wall-clock time. Camera
-frames over Zenoh are added on top of :attr:`VehicleSim.state` by the frame publisher.
+frames over Zenoh are rendered from :attr:`VehicleSim.state` by
+:class:`bridge.mavlink.camera.VehicleCamera` (``vehicle-sim --connect EP``).
 
 How it follows setpoints: not ideally. ArduSub's own simulator, given body-frame velocity
 setpoints in GUIDED, settles at about 75-80 % of the commanded speed and gets there over
@@ -38,7 +39,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -50,7 +51,7 @@ from controller.config import Config, MavlinkConfig
 from controller.model import Plant
 from controller.records import ZERO_COMMAND, Command, State
 
-__all__ = ["SimSnapshot", "VehicleSim", "VehicleSimServer"]
+__all__ = ["SetpointEvent", "SimSnapshot", "VehicleSim", "VehicleSimServer"]
 
 _PILOT_MODES = frozenset(
     ARDUSUB_MODES[m] for m in ("MANUAL", "STABILIZE", "ACRO", "ALT_HOLD", "POSHOLD")
@@ -67,6 +68,14 @@ _POS_IGNORE = 0x007
 _VEL_IGNORE = 0x038
 _ACC_IGNORE = 0x1C0
 _YAW_RATE_IGNORE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+
+SetpointEvent = Callable[[dict[str, Any]], None]
+"""Called with ``{"event": "setpoint", "zero": bool, "cause": "mavlink" | "timeout" |
+"disarmed" | "mode", "wall_ns": int, "time_s": float, "age_s": float | None, "setpoint": [u, w,
+r]}`` when the followed setpoint turns zero or non-zero. ``cause`` says why it is what it is
+now: a setpoint received (``mavlink``; a zero one when ``zero``), the timeout, disarming, or a
+mode change that cleared it; ``age_s`` is the simulated time since the last accepted setpoint
+(``null`` when there is none)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -179,9 +188,15 @@ class VehicleSim:
     @property
     def setpoint(self) -> Command:
         """The setpoint followed now: zero when disarmed or older than the timeout."""
-        if not self._armed or self._time - self._cmd_time > self.cfg.sim_setpoint_timeout_s:
+        if not self._armed or self.setpoint_age_s > self.cfg.sim_setpoint_timeout_s:
             return ZERO_COMMAND
         return self._cmd
+
+    @property
+    def setpoint_age_s(self) -> float:
+        """Simulated time since the last setpoint was accepted (``inf`` before the first, and
+        after disarming or a mode change)."""
+        return self._time - self._cmd_time
 
     def step(self, dt: float) -> State:
         """Advance by ``dt`` seconds (whole physics steps; the remainder carries over).
@@ -251,6 +266,8 @@ class VehicleSimServer:
         url: the connection string (default ``cfg.sim_url``).
         signing_key: a 32-byte secret; with it, packets are signed and unsigned ones dropped.
         telemetry_hz: the rate of ``ATTITUDE`` and ``LOCAL_POSITION_NED``.
+        on_event: told, on the serving thread, whenever the followed setpoint becomes zero or
+            stops being zero (:data:`SetpointEvent`).
     """
 
     def __init__(
@@ -261,8 +278,11 @@ class VehicleSimServer:
         url: str | None = None,
         signing_key: bytes | None = None,
         telemetry_hz: float = 10.0,
+        on_event: SetpointEvent | None = None,
     ) -> None:
         self.sim = sim
+        self.on_event = on_event
+        self._zero = sim.setpoint == ZERO_COMMAND
         self.cfg = cfg
         self.url = url or cfg.sim_url
         self._key = signing_key
@@ -309,10 +329,39 @@ class VehicleSimServer:
                     self._handle(link, msg)
                 self.sim.step(now - last)
                 last = now
+                self._watch_setpoint()
                 if heartbeat.due(now):
                     link.send(self._heartbeat(link))
                 if telemetry.due(now):
                     self._send_telemetry(link)
+
+    def _watch_setpoint(self) -> None:
+        sim = self.sim
+        setpoint = sim.setpoint
+        zero = setpoint == ZERO_COMMAND
+        if zero == self._zero:
+            return
+        self._zero = zero
+        if self.on_event is None:
+            return
+        age = sim.setpoint_age_s
+        if not sim.armed:
+            cause = "disarmed"
+        elif age > self.cfg.sim_setpoint_timeout_s:
+            cause = "timeout" if math.isfinite(age) else "mode"
+        else:
+            cause = "mavlink"
+        self.on_event(
+            {
+                "event": "setpoint",
+                "zero": zero,
+                "cause": cause,
+                "wall_ns": time.time_ns(),
+                "time_s": sim.time_s,
+                "age_s": age if math.isfinite(age) else None,
+                "setpoint": list(setpoint),
+            }
+        )
 
     def start(self) -> None:
         """Run :meth:`run` in a background thread until :meth:`close`."""

@@ -1,0 +1,190 @@
+"""The simulated vehicle's camera: frames of its true pose on Zenoh, as a camera driver sends them.
+
+``vehicle-sim`` runs a :class:`VehicleCamera` next to its MAVLink side: every ``1 / [camera]
+rate_hz`` seconds of wall time it takes the plant's true pose, renders it with the synthetic
+underwater camera (:meth:`controller.vision.sensor.VisionSensor.render`, the renderer of ``sim
+--vision``) and publishes it with :class:`bridge.framepub.FramePublisher` on
+``auv/<vehicle>/camera/image`` as CDR ``sensor_msgs/msg/CompressedImage``. Frames are stamped
+with the wall clock (``time.time_ns()`` when the pose was taken), as a ROS 2 driver stamps
+them, and frame ``i`` is seeded with :func:`controller.vision.loop.frame_seed` ``(seed, i)``.
+
+The stream can be stopped and started again (:meth:`VehicleCamera.set_enabled`; ``vehicle-sim``
+toggles it on ``SIGUSR1``), so that a test can take the camera away from a running service. A
+pose on or behind the marker plane renders nothing (no frame is sent, as a real camera would
+show no marker; counted in :attr:`VehicleCamera.behind`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from bridge.framepub import FramePublisher
+from controller.config import Config
+from controller.errors import VisionError
+from controller.records import State
+from controller.vision.loop import SimCamera, frame_seed
+
+__all__ = ["CameraEvent", "VehicleCamera"]
+
+CameraEvent = Callable[[dict[str, Any]], None]
+"""Called with ``{"event": "camera", "on": bool, "wall_ns": int, "frames": int,
+"last_frame_ns": int | None}`` when the stream is stopped or started."""
+
+
+class VehicleCamera:
+    """Publishes rendered frames of ``state_of()`` at ``[camera] rate_hz`` on its own thread.
+
+    Args:
+        session: an open Zenoh session (closed by the caller, after :meth:`close`).
+        cfg: the config: ``[camera]``, ``[target]``, ``[vision]``, ``[scenario] seed``,
+            ``[service] vehicle``.
+        state_of: the true pose now (``vehicle-sim``: the plant's, under the server's lock).
+        enabled: whether the stream starts on.
+        on_event: told when the stream is stopped or started (:data:`CameraEvent`).
+
+    Raises:
+        VisionError: on a bad camera or marker configuration.
+        ValueError: on a bad vehicle id.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        cfg: Config,
+        state_of: Callable[[], State],
+        *,
+        enabled: bool = True,
+        on_event: CameraEvent | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.camera = SimCamera(cfg)
+        self.state_of = state_of
+        self.on_event = on_event
+        self._publisher = FramePublisher(session, cfg.service.vehicle)
+        self._lock = threading.Lock()
+        self._enabled = enabled
+        self._index = 0
+        self._behind = 0
+        self._last_frame_ns: int | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    # -- the switch ---------------------------------------------------------------------------
+
+    @property
+    def enabled(self) -> bool:
+        """Whether frames are being published."""
+        return self._enabled
+
+    def set_enabled(self, on: bool) -> None:
+        """Stop or start the stream; no frame is published after this returns with ``False``.
+
+        Tells :attr:`on_event` (with the wall-clock time of the last frame published) when the
+        state changes.
+        """
+        with self._lock:
+            if on == self._enabled or self._closed:
+                return
+            self._enabled = on
+            event = {
+                "event": "camera",
+                "on": on,
+                "wall_ns": time.time_ns(),
+                "frames": self._publisher.published,
+                "last_frame_ns": self._last_frame_ns,
+            }
+        if self.on_event is not None:
+            self.on_event(event)
+
+    def toggle(self) -> bool:
+        """Stop a running stream, or start a stopped one; returns the new state."""
+        on = not self._enabled
+        self.set_enabled(on)
+        return on
+
+    # -- counters -----------------------------------------------------------------------------
+
+    @property
+    def published(self) -> int:
+        """Frames published so far."""
+        return self._publisher.published
+
+    @property
+    def behind(self) -> int:
+        """Frames not rendered because the pose was on or behind the marker plane."""
+        return self._behind
+
+    @property
+    def last_frame_ns(self) -> int | None:
+        """Wall-clock time (``time.time_ns()``) when the last frame was handed to Zenoh."""
+        return self._last_frame_ns
+
+    # -- the stream ---------------------------------------------------------------------------
+
+    def shoot(self) -> bool:
+        """Render the pose now and publish it, if the stream is on; returns whether it was."""
+        if not self._enabled:
+            return False
+        stamp = time.time_ns()
+        x = self.state_of()
+        i = self._index
+        self._index += 1
+        try:
+            frame, _ = self.camera.sensor.render(
+                x, seed=frame_seed(self.cfg.scenario.seed, i), stamp_ns=stamp
+            )
+        except VisionError:
+            self._behind += 1
+            return False
+        with self._lock:
+            if not self._enabled:  # stopped while this frame was rendered: drop it
+                return False
+            self._publisher.publish(frame)
+            self._last_frame_ns = time.time_ns()
+        return True
+
+    def run(self, stop: threading.Event) -> None:
+        """Shoot every camera period on the monotonic clock until ``stop`` (blocking).
+
+        Deadlines are absolute; when rendering falls behind, missed frames are skipped rather
+        than sent in a burst.
+        """
+        period = self.camera.period_ns
+        due = time.monotonic_ns()
+        while not stop.is_set():
+            now = time.monotonic_ns()
+            if now < due:
+                stop.wait((due - now) / 1e9)
+                continue
+            self.shoot()
+            due += period
+            now = time.monotonic_ns()
+            if due <= now:
+                due = now + period
+
+    def start(self) -> None:
+        """Run :meth:`run` on a background thread until :meth:`close`."""
+        if self._thread is None:
+            self._stop.clear()
+            self._thread = threading.Thread(
+                target=self.run, args=(self._stop,), name="vehicle-camera", daemon=True
+            )
+            self._thread.start()
+
+    def close(self) -> None:
+        """Stop the thread and undeclare the publisher (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._enabled = False
+                self._publisher.close()

@@ -1,0 +1,536 @@
+"""Software in the loop: ``vehicle-sim``, ``serve`` and ``telemetry`` as three processes.
+
+Real MAVLink 2 over UDP on 127.0.0.1 (``vehicle-sim`` pushes to the service's ``udpin`` port, as
+a vehicle or BlueOS does), real Zenoh between router-less peers on ``tcp/127.0.0.1`` with
+scouting off (the service listens; ``vehicle-sim``, ``telemetry`` and this test connect), and
+the camera in the loop: ``vehicle-sim`` renders its plant's true pose at ``[camera] rate_hz``.
+Everything runs in wall-clock time, so each phase is bounded by a deadline and the file takes
+about a minute.
+
+The plant follows setpoints as ArduSub does, not ideally: a first-order lag (1.5 s) to 78 % of
+the setpoint, which the controller's kinematic model does not know (its disturbance observer
+sees the lag as disturbance). What is read: the decisions (``telemetry --json``) and the
+vehicle (``vehicle-sim --json``: its true pose, and an event whenever the setpoint it follows
+turns zero or non-zero, with the cause: a MAVLink setpoint or its 3 s timeout).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+import pytest
+import zenoh
+
+from bridge.framepub import wait_for_service
+from bridge.transport import VehicleKeys, open_session
+from controller.config import parse_config
+
+REPO = Path(__file__).resolve().parents[2]
+VEHICLE = "rov1"
+KEYS = VehicleKeys.of(VEHICLE)
+DT = 0.15  # [model] dt of the config below
+CAMERA_TIMEOUT_MS = 500.0  # [service] camera_timeout_ms
+TAU, GAIN = 1.5, 0.78  # [mavlink] sim_tau_s, sim_gain: the defaults, written out
+SETPOINT_TIMEOUT_S = 3.0  # [mavlink] sim_setpoint_timeout_s, ArduSub's GUIDED timeout
+HEARTBEAT_TIMEOUT_S = 3.0  # [mavlink] heartbeat_timeout_s of the service's adapter
+STREAM_PERIOD_S = 0.1  # 1 / [mavlink] rate_hz: how often the adapter repeats a setpoint
+LATE_MS = 50.0  # how late a sample may start on a loaded machine (the loop's jitter)
+GOAL = (-0.6, 0.0, 0.0, 0.0)
+START = (-0.72, 0.0, 0.09, 0.1)  # 0.15 m (chi, z) and 0.1 rad off the goal
+# The goal counts as reached when the service declares `holding` (its estimate within
+# --hold-radius 3 cm and --hold-yaw 0.05 rad for 5 samples) with the true pose then within
+# HOLD_TOL_M: the hold radius plus the VTA's 1 cm bound (`[vision] pose_error_m`) on the
+# estimate at a trigger; and when, for the next 3 s, the true pose stays within POS_TOL_M, the
+# service's own band for staying in `holding` (release_factor 2 x hold radius), and the yaw
+# within the hold bound. Not tighter: the vehicle's lag, which the controller's kinematic model
+# lacks, keeps it swinging in heave by about +-3 cm, the current holds it about 2 cm short in
+# chi, and the sway moves it sideways, which the underactuated vehicle corrects only slowly;
+# the same loop on the true state instead of the camera (VehicleSim and Scheduler in one
+# process, seed 1) stays within 4.0 cm for the 3 s after holding, and these runs within 4.6 cm.
+# The start is 15 cm off and the current pushes it further away, so a loop that does not
+# converge fails both.
+HOLD_TOL_M = 0.04
+POS_TOL_M = 0.06
+YAW_TOL_RAD = 0.05
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def write_config(tmp_path: Path, zenoh_ep: str, mavlink_port: int) -> Path:
+    """The paper-short scenario from a start near the goal, with the live sections."""
+    path = tmp_path / "sil.toml"
+    path.write_text(
+        f"""
+[scenario]
+name = "sil"
+seed = 1
+
+[model]
+dt = {DT}
+horizon = 6
+observer = true
+
+[limits]
+u_max = 0.2
+w_max = 0.3
+r_max = 0.3
+range_max = 1.5
+
+[cost]
+q = [0.5, 4.5, 4.5, 0.1]
+r = [0.17, 0.1, 1.0]
+p = [1.0, 1.0, 1.0, 1.0]
+
+[camera]
+width = 640
+height = 480
+hfov_deg = 60.0
+vfov_deg = 46.8
+rate_hz = 10.0
+
+[target]
+half_width = 0.1
+half_height = 0.1
+dictionary = "DICT_6X6_250"
+marker_id = 23
+
+[start]
+pose = {list(START)}
+
+[goal]
+pose = {list(GOAL)}
+
+[disturbance]
+sway_max = 0.02
+current_speed = 0.03
+current_azimuth_deg = 180.0
+current_elevation_deg = 10.0
+
+[trigger]
+rule = "self"
+
+[vision]
+jpeg_quality = 50
+
+[service]
+vehicle = "{VEHICLE}"
+state_dir = "{tmp_path / "state"}"
+camera_timeout_ms = {CAMERA_TIMEOUT_MS}
+
+[zenoh]
+mode = "peer"
+listen = ["{zenoh_ep}"]
+scouting = false
+
+[mavlink]
+url = "udpin:127.0.0.1:{mavlink_port}"
+sim_url = "udpout:127.0.0.1:{mavlink_port}"
+rate_hz = {1.0 / STREAM_PERIOD_S}
+heartbeat_timeout_s = {HEARTBEAT_TIMEOUT_S}
+sim_tau_s = {TAU}
+sim_gain = {GAIN}
+sim_setpoint_timeout_s = {SETPOINT_TIMEOUT_S}
+"""
+    )
+    return path
+
+
+def cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "bridge.cli", *args]
+
+
+class JsonLines:
+    """A process's JSON-lines stdout, read on a thread; everything kept, searched with timeouts."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.items: list[dict[str, Any]] = []
+        self._queue: queue.SimpleQueue[dict[str, Any] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._pump, args=(stream,), daemon=True)
+        self._thread.start()
+        self.closed = False
+
+    def _pump(self, stream: IO[str]) -> None:
+        for line in stream:
+            self._queue.put(json.loads(line))
+        self._queue.put(None)
+
+    def _drain(self, timeout: float) -> None:
+        try:
+            item = self._queue.get(timeout=max(timeout, 0.0))
+        except queue.Empty:
+            return
+        while True:
+            if item is None:
+                self.closed = True
+            else:
+                self.items.append(item)
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+
+    def wait(
+        self, pred: Callable[[dict[str, Any]], bool], timeout: float, *, since: int = 0
+    ) -> tuple[int, dict[str, Any]]:
+        """The first item at index ``since`` or later that matches, and its index."""
+        deadline = time.monotonic() + timeout
+        i = since
+        while True:
+            while i < len(self.items):
+                if pred(self.items[i]):
+                    return i, self.items[i]
+                i += 1
+            left = deadline - time.monotonic()
+            if left <= 0 or (self.closed and i >= len(self.items)):
+                raise AssertionError(f"nothing matched within {timeout} s (last: {self.tail()})")
+            self._drain(min(left, 0.1))
+
+    def settle(self, seconds: float) -> None:
+        """Read for ``seconds``."""
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self._drain(left)
+
+    def join(self) -> None:
+        """Wait for the reader to reach the end of the stream (the process has exited)."""
+        self._thread.join(timeout=5.0)
+
+    def tail(self) -> list[dict[str, Any]]:
+        return self.items[-3:]
+
+
+def decisions(lines: JsonLines) -> list[dict[str, Any]]:
+    return [d for d in lines.items if "k" in d]
+
+
+def is_decision(pred: Callable[[dict[str, Any]], bool]) -> Callable[[dict[str, Any]], bool]:
+    return lambda d: "k" in d and pred(d)
+
+
+def position_error(x: list[float]) -> float:
+    return math.dist(x[:3], GOAL[:3])
+
+
+def yaw_error(x: list[float]) -> float:
+    return abs(math.atan2(math.sin(x[3] - GOAL[3]), math.cos(x[3] - GOAL[3])))
+
+
+class Sil:
+    """The processes of one software-in-the-loop run, and the test's own Zenoh session."""
+
+    def __init__(self, tmp_path: Path) -> None:
+        self.tmp_path = tmp_path
+        self.ep = f"tcp/127.0.0.1:{free_port()}"
+        self.mavlink_port = free_port(socket.SOCK_DGRAM)
+        self.config = write_config(tmp_path, self.ep, self.mavlink_port)
+        self.procs: list[subprocess.Popen[str]] = []
+        self.readers: list[JsonLines] = []
+        self.session: zenoh.Session | None = None
+        self.report: dict[str, Any] = {}
+
+    def _start(self, name: str, *args: str) -> tuple[subprocess.Popen[str], JsonLines | None]:
+        err = (self.tmp_path / f"{name}-{len(self.procs)}.err").open("w")
+        proc = subprocess.Popen(
+            cli(*args),
+            cwd=REPO,
+            stdout=subprocess.PIPE if name != "serve" else subprocess.DEVNULL,
+            stderr=err,
+            text=True,
+        )
+        err.close()
+        self.procs.append(proc)
+        lines = JsonLines(proc.stdout) if proc.stdout is not None else None
+        if lines is not None:
+            self.readers.append(lines)
+        return proc, lines
+
+    def serve(self) -> subprocess.Popen[str]:
+        proc, _ = self._start("serve", "serve", "--config", str(self.config))
+        return proc
+
+    def vehicle(self) -> tuple[subprocess.Popen[str], JsonLines]:
+        proc, lines = self._start(
+            "vehicle-sim",
+            "vehicle-sim",
+            "--config",
+            str(self.config),
+            "--connect",
+            self.ep,
+            "--arm",
+            "--mode",
+            "GUIDED",
+            "--json",
+            "--state-hz",
+            "20",
+        )
+        assert lines is not None
+        return proc, lines
+
+    def telemetry(self) -> JsonLines:
+        _, lines = self._start(
+            "telemetry", "telemetry", "--connect", self.ep, "--vehicle", VEHICLE, "--json"
+        )
+        assert lines is not None
+        return lines
+
+    def shore(self) -> zenoh.Session:
+        if self.session is None:
+            self.session = open_session(parse_config({"zenoh": {"connect": [self.ep]}}))
+        return self.session
+
+    def command(self, obj: dict[str, Any]) -> None:
+        self.shore().put(KEYS.command, json.dumps(obj))
+
+    def status(self) -> dict[str, Any] | None:
+        for reply in self.shore().get(KEYS.status, timeout=1.0):
+            if reply.ok is not None:
+                out: dict[str, Any] = json.loads(reply.ok.payload.to_bytes())
+                return out
+        return None
+
+    def wait_status(self, pred: Callable[[dict[str, Any]], bool], timeout: float) -> float:
+        """Poll the service's status until ``pred``; returns the wall clock (s) when it held."""
+        deadline = time.monotonic() + timeout
+        last = None
+        while time.monotonic() < deadline:
+            last = self.status()
+            if last is not None and pred(last):
+                return time.time()
+            time.sleep(0.05)
+        raise AssertionError(f"status never matched within {timeout} s: {last}")
+
+    def ready(self, timeout: float = 30.0) -> None:
+        """Wait for the service, its camera frames and its vehicle heartbeat."""
+        assert wait_for_service(self.shore(), VEHICLE, timeout)
+        self.wait_status(
+            lambda s: s["counters"]["frames_received"] > 0 and s["vehicle_link"] is True, timeout
+        )
+
+    def stderr(self) -> str:
+        return "\n".join(
+            f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted(self.tmp_path.glob("*.err"))
+        )
+
+    def stop(self) -> list[int]:
+        """SIGTERM every process still running; returns every exit code, in start order."""
+        self.close()
+        return [p.wait() for p in self.procs]
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()  # type: ignore[no-untyped-call]
+            self.session = None
+        for p in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for lines in self.readers:
+            lines.join()
+        for p in self.procs:
+            if p.stdout is not None:
+                p.stdout.close()
+
+
+@pytest.fixture
+def sil(tmp_path: Path) -> Iterator[Sil]:
+    run = Sil(tmp_path)
+    try:
+        yield run
+    finally:
+        run.close()
+        print(json.dumps(run.report, indent=1))
+
+
+def states(lines: JsonLines, *, since: int = 0) -> list[dict[str, Any]]:
+    return [s for s in lines.items[since:] if s["event"] == "state"]
+
+
+def test_sil_reaches_the_goal_and_a_lost_camera_zeroes_within_one_sample(sil: Sil) -> None:
+    serve = sil.serve()
+    tele = sil.telemetry()
+    tele.wait(lambda e: e == {"event": "join", "vehicle": VEHICLE}, 30.0)
+    _, vehicle = sil.vehicle()
+    sil.ready()
+    i0, at_start = vehicle.wait(lambda e: e["event"] == "state", 2.0, since=len(vehicle.items))
+    sil.command({"command": "start"})
+    start_error = position_error(at_start["x"])
+    # The current pushed it further off while the processes came up; it has a way to go.
+    assert start_error >= 0.1, at_start
+
+    # a. the goal: the service holds, and the true pose stays within the tolerance.
+    j0, first = tele.wait(is_decision(lambda d: d["state"] == "servoing"), 5.0)
+    j1, hold = tele.wait(is_decision(lambda d: d["state"] == "holding"), 40.0, since=j0)
+    hold_s = (hold["stamp_ns"] - first["stamp_ns"]) / 1e9
+    vehicle.settle(3.0)
+    truth = [s for s in states(vehicle, since=i0) if s["wall_ns"] >= hold["stamp_ns"]]
+    assert len(truth) >= 50  # 3 s at 20 Hz
+    worst = max(position_error(s["x"]) for s in truth)
+    worst_yaw = max(yaw_error(s["x"]) for s in truth)
+    run = decisions(tele)[j0 : j1 + 1]
+    sil.report["a"] = {
+        "start_error_m": start_error,
+        "time_to_holding_s": hold_s,
+        "samples_to_holding": hold["k"] - first["k"],
+        "triggers_to_holding": sum(d["triggered"] for d in run),
+        "error_at_holding_m": position_error(truth[0]["x"]),
+        "worst_error_3s_m": worst,
+        "worst_yaw_3s_rad": worst_yaw,
+        "final_x": truth[-1]["x"],
+    }
+    assert position_error(truth[0]["x"]) <= HOLD_TOL_M, sil.report
+    assert worst <= POS_TOL_M, sil.report
+    assert worst_yaw <= YAW_TOL_RAD, sil.report
+    after_hold = decisions(tele)[j1:]
+    assert all(d["state"] in ("holding", "servoing") for d in after_hold)
+    assert all(not (d["reason"] or "").startswith("camera_stale") for d in after_hold)
+
+    # b. the camera stops: failsafe at the first sample after camera_timeout_ms, and the zero
+    # setpoint reaches the vehicle within that sample.
+    n = len(vehicle.items)
+    os.kill(sil.procs[-1].pid, signal.SIGUSR1)
+    _, off = vehicle.wait(lambda e: e["event"] == "camera" and not e["on"], 2.0, since=n)
+    last_frame = off["last_frame_ns"]
+    k_fs, fs = tele.wait(is_decision(lambda d: d["state"] == "failsafe"), 2.0, since=j1)
+    before = [d for d in tele.items[j1:k_fs] if "k" in d][-1]
+    assert before["state"] in ("holding", "servoing")  # the first failsafe since holding
+    assert fs["k"] == before["k"] + 1  # no sample skipped in between
+    assert fs["command"] == [0.0, 0.0, 0.0]
+    assert fs["reason"].startswith("camera_stale: newest frame is "), fs
+    age_ms = float(fs["reason"].split(" is ")[1].split(" ms")[0])
+    # So at the first sample after the timeout: the frame is at most one sample older than the
+    # timeout (plus how late that sample started, a few ms; LATE_MS on a busy machine).
+    assert CAMERA_TIMEOUT_MS < age_ms <= CAMERA_TIMEOUT_MS + DT * 1e3 + LATE_MS, fs
+    assert fs["stamp_ns"] - last_frame <= (CAMERA_TIMEOUT_MS + DT * 1e3 + LATE_MS) * 1e6
+    # The vehicle was following a non-zero setpoint up to that sample, and a zero one within it.
+    _, zero = vehicle.wait(
+        lambda e: e["event"] == "setpoint" and e["zero"] and e["wall_ns"] >= fs["stamp_ns"],
+        2.0,
+        since=n,
+    )
+    pre = [s for s in states(vehicle, since=n) if s["wall_ns"] < fs["stamp_ns"]]
+    assert pre and pre[-1]["setpoint"] != [0.0, 0.0, 0.0], pre[-1:]
+    assert zero["cause"] == "mavlink"
+    zero_after_ms = (zero["wall_ns"] - fs["stamp_ns"]) / 1e6
+    assert zero_after_ms <= DT * 1e3, (zero, fs)
+    sil.report["b"] = {
+        "camera_stop_to_failsafe_ms": (fs["stamp_ns"] - last_frame) / 1e6,
+        "frame_age_at_failsafe_ms": age_ms,
+        "failsafe_to_zero_at_vehicle_ms": zero_after_ms,
+    }
+    # The camera coming back does not end the failsafe; only `start` does.
+    os.kill(sil.procs[-1].pid, signal.SIGUSR1)
+    vehicle.wait(lambda e: e["event"] == "camera" and e["on"], 2.0, since=n)
+    tele.settle(1.0)
+    assert all(d["state"] == "failsafe" for d in decisions(tele)[-5:])
+    assert not [e for e in vehicle.items[n:] if e["event"] == "setpoint" and not e["zero"]]
+    sil.command({"command": "start"})
+    tele.wait(is_decision(lambda d: d["state"] == "servoing"), 3.0, since=len(tele.items))
+    assert serve.poll() is None, sil.stderr()
+    assert sil.stop() == [0, 0, 0], sil.stderr()  # serve, telemetry, vehicle-sim: clean exits
+
+
+def test_sil_killed_service_and_killed_vehicle(sil: Sil) -> None:
+    serve = sil.serve()
+    tele = sil.telemetry()
+    tele.wait(lambda e: e == {"event": "join", "vehicle": VEHICLE}, 30.0)
+    vproc, vehicle = sil.vehicle()
+    sil.ready()
+    sil.command({"command": "start"})
+    tele.wait(is_decision(lambda d: d["state"] == "servoing"), 5.0)
+
+    # c. SIGKILL the service while the vehicle moves: the vehicle runs on its last setpoint
+    # until its 3 s timeout, then follows zero with its lag.
+    i, moving = vehicle.wait(
+        lambda e: e["event"] == "state" and abs(e["body_velocity"][0]) > 0.03, 10.0
+    )
+    os.kill(serve.pid, signal.SIGKILL)
+    t_kill = time.time_ns()
+    serve.wait(timeout=5)
+    _, zero = vehicle.wait(lambda e: e["event"] == "setpoint" and e["zero"], 5.0, since=i)
+    assert zero["cause"] == "timeout", zero
+    assert SETPOINT_TIMEOUT_S < zero["age_s"] <= SETPOINT_TIMEOUT_S + 0.05, zero
+    kill_to_zero_s = (zero["wall_ns"] - t_kill) / 1e9
+    # The last setpoint left at most one stream period before the kill.
+    assert kill_to_zero_s >= SETPOINT_TIMEOUT_S - STREAM_PERIOD_S - 0.05, zero
+    assert kill_to_zero_s <= SETPOINT_TIMEOUT_S + 0.1, zero
+    # The velocity then decays as the follower's lag says, to zero (nothing commands it).
+    vehicle.settle(1.2)
+    after = [s for s in states(vehicle, since=i) if s["wall_ns"] >= zero["wall_ns"]]
+    a = after[0]
+    b = next(s for s in after if s["time_s"] >= a["time_s"] + 1.0)
+    keep = math.exp(-(b["time_s"] - a["time_s"]) / TAU)
+    assert abs(a["body_velocity"][0]) > 0.01, a
+    for axis in range(3):
+        assert b["body_velocity"][axis] == pytest.approx(a["body_velocity"][axis] * keep, abs=1e-9)
+    assert all(s["setpoint"] == [0.0, 0.0, 0.0] for s in after)
+    sil.report["c"] = {
+        "kill_to_zero_setpoint_s": kill_to_zero_s,
+        "setpoint_age_at_zero_s": zero["age_s"],
+        "u_at_kill": moving["body_velocity"][0],
+        "u_at_zero": a["body_velocity"][0],
+        "u_1s_later": b["body_velocity"][0],
+    }
+
+    # d. a new service; then SIGKILL the vehicle: failsafe at once (its camera died with it),
+    # the link is reported lost after the heartbeat timeout, and `start` is refused for it.
+    n = len(tele.items)
+    sil.serve()
+    tele.wait(lambda e: e == {"event": "join", "vehicle": VEHICLE}, 30.0, since=n)
+    sil.ready()
+    sil.command({"command": "start"})
+    k_run, _ = tele.wait(is_decision(lambda d: d["state"] == "servoing"), 5.0, since=n)
+    tele.wait(is_decision(lambda d: True), 1.0, since=k_run + 3)  # a few samples in servoing
+    os.kill(vproc.pid, signal.SIGKILL)
+    t_kill = time.time_ns()
+    vproc.wait(timeout=5)
+    _, fs = tele.wait(is_decision(lambda d: d["state"] == "failsafe"), 2.0, since=k_run)
+    assert fs["command"] == [0.0, 0.0, 0.0]
+    assert fs["reason"].startswith("camera_stale: newest frame is "), fs
+    kill_to_failsafe_ms = (fs["stamp_ns"] - t_kill) / 1e6
+    assert kill_to_failsafe_ms <= CAMERA_TIMEOUT_MS + DT * 1e3 + LATE_MS, fs
+    t_lost = sil.wait_status(lambda s: s["vehicle_link"] is False, HEARTBEAT_TIMEOUT_S + 2.0)
+    kill_to_link_lost_s = t_lost - t_kill / 1e9
+    # Heartbeats come at 1 Hz, so the last one was up to 1 s before the kill.
+    assert HEARTBEAT_TIMEOUT_S - 1.05 <= kill_to_link_lost_s <= HEARTBEAT_TIMEOUT_S + 0.5
+    n = len(tele.items)
+    sil.command({"command": "start"})
+    _, refused = tele.wait(
+        is_decision(lambda d: (d["reason"] or "").startswith("vehicle_link_lost")), 3.0, since=n
+    )
+    assert refused["state"] == "failsafe"
+    assert refused["reason"] == "vehicle_link_lost: no heartbeat from the vehicle", refused
+    assert refused["command"] == [0.0, 0.0, 0.0]
+    status = sil.status()
+    assert status is not None
+    assert (status["state"], status["reason"], status["vehicle_link"]) == (
+        "failsafe",
+        "vehicle_link_lost: no heartbeat from the vehicle",
+        False,
+    )
+    assert sil.stop() == [-signal.SIGKILL, 0, -signal.SIGKILL, 0], sil.stderr()
+    sil.report["d"] = {
+        "kill_to_failsafe_ms": kill_to_failsafe_ms,
+        "kill_to_link_lost_s": kill_to_link_lost_s,
+    }
