@@ -4,8 +4,8 @@ Real MAVLink 2 over UDP on 127.0.0.1 (``vehicle-sim`` pushes to the service's ``
 a vehicle or BlueOS does), real Zenoh between router-less peers on ``tcp/127.0.0.1`` with
 scouting off (the service listens; ``vehicle-sim``, ``telemetry`` and this test connect), and
 the camera in the loop: ``vehicle-sim`` renders its plant's true pose at ``[camera] rate_hz``.
-Everything runs in wall-clock time, so each phase is bounded by a deadline and the file takes
-about a minute.
+Everything runs in wall-clock time, so each phase is bounded by a deadline; the file takes
+about 35 s.
 
 The plant follows setpoints as ArduSub does, not ideally: a first-order lag (1.5 s) to 78 % of
 the setpoint, which the controller's kinematic model does not know (its disturbance observer
@@ -216,8 +216,9 @@ class JsonLines:
         return self.items[-3:]
 
 
-def decisions(lines: JsonLines) -> list[dict[str, Any]]:
-    return [d for d in lines.items if "k" in d]
+def decisions_in(lines: JsonLines, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:
+    """The decisions among ``lines.items[start:stop]``."""
+    return [d for d in lines.items[start:stop] if "k" in d]
 
 
 def is_decision(pred: Callable[[dict[str, Any]], bool]) -> Callable[[dict[str, Any]], bool]:
@@ -371,7 +372,7 @@ def test_sil_reaches_the_goal_and_a_lost_camera_zeroes_within_one_sample(sil: Si
     serve = sil.serve()
     tele = sil.telemetry()
     tele.wait(lambda e: e == {"event": "join", "vehicle": VEHICLE}, 30.0)
-    _, vehicle = sil.vehicle()
+    vproc, vehicle = sil.vehicle()
     sil.ready()
     i0, at_start = vehicle.wait(lambda e: e["event"] == "state", 2.0, since=len(vehicle.items))
     sil.command({"command": "start"})
@@ -388,7 +389,7 @@ def test_sil_reaches_the_goal_and_a_lost_camera_zeroes_within_one_sample(sil: Si
     assert len(truth) >= 50  # 3 s at 20 Hz
     worst = max(position_error(s["x"]) for s in truth)
     worst_yaw = max(yaw_error(s["x"]) for s in truth)
-    run = decisions(tele)[j0 : j1 + 1]
+    run = decisions_in(tele, j0, j1 + 1)
     sil.report["a"] = {
         "start_error_m": start_error,
         "time_to_holding_s": hold_s,
@@ -402,18 +403,19 @@ def test_sil_reaches_the_goal_and_a_lost_camera_zeroes_within_one_sample(sil: Si
     assert position_error(truth[0]["x"]) <= HOLD_TOL_M, sil.report
     assert worst <= POS_TOL_M, sil.report
     assert worst_yaw <= YAW_TOL_RAD, sil.report
-    after_hold = decisions(tele)[j1:]
+    j2, _ = tele.wait(is_decision(lambda d: d["k"] >= hold["k"] + 3.0 / DT), 2.0, since=j1)
+    after_hold = decisions_in(tele, j1, j2 + 1)  # the same 3 s
     assert all(d["state"] in ("holding", "servoing") for d in after_hold)
     assert all(not (d["reason"] or "").startswith("camera_stale") for d in after_hold)
 
     # b. the camera stops: failsafe at the first sample after camera_timeout_ms, and the zero
     # setpoint reaches the vehicle within that sample.
     n = len(vehicle.items)
-    os.kill(sil.procs[-1].pid, signal.SIGUSR1)
+    os.kill(vproc.pid, signal.SIGUSR1)
     _, off = vehicle.wait(lambda e: e["event"] == "camera" and not e["on"], 2.0, since=n)
     last_frame = off["last_frame_ns"]
     k_fs, fs = tele.wait(is_decision(lambda d: d["state"] == "failsafe"), 2.0, since=j1)
-    before = [d for d in tele.items[j1:k_fs] if "k" in d][-1]
+    before = decisions_in(tele, j1, k_fs)[-1]
     assert before["state"] in ("holding", "servoing")  # the first failsafe since holding
     assert fs["k"] == before["k"] + 1  # no sample skipped in between
     assert fs["command"] == [0.0, 0.0, 0.0]
@@ -440,10 +442,10 @@ def test_sil_reaches_the_goal_and_a_lost_camera_zeroes_within_one_sample(sil: Si
         "failsafe_to_zero_at_vehicle_ms": zero_after_ms,
     }
     # The camera coming back does not end the failsafe; only `start` does.
-    os.kill(sil.procs[-1].pid, signal.SIGUSR1)
+    os.kill(vproc.pid, signal.SIGUSR1)
     vehicle.wait(lambda e: e["event"] == "camera" and e["on"], 2.0, since=n)
     tele.settle(1.0)
-    assert all(d["state"] == "failsafe" for d in decisions(tele)[-5:])
+    assert all(d["state"] == "failsafe" for d in decisions_in(tele)[-5:])
     assert not [e for e in vehicle.items[n:] if e["event"] == "setpoint" and not e["zero"]]
     sil.command({"command": "start"})
     tele.wait(is_decision(lambda d: d["state"] == "servoing"), 3.0, since=len(tele.items))
