@@ -530,7 +530,9 @@ class Service:
             text = f"{self._state} {self.vehicle} at k={k}" + (f": {reason}" if reason else "")
             self.log(f"serve: {before} -> {text}")
             self._notify(lambda: self.notifier.status(text))
-        self._notify(lambda: self.notifier.pet(now_ns / 1e9))
+        # One clock for every pet (the loops also pet while they wait): a sample's now_ns may be
+        # a deadline or a test's clock, and mixing the two sent WATCHDOG early.
+        self.pet()
         return payload
 
     def _publish(self, payload: dict[str, Any]) -> None:

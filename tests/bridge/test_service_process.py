@@ -203,14 +203,25 @@ def test_lockstep_decisions_over_zenoh_equal_sim_vision(
 # ---------------------------------------------------------------------- systemd notify
 
 
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; SCM_TIMESTAMPNS is the same
+
+
 def _recv(sock: socket.socket) -> tuple[str, int, float]:
-    """One datagram, its sender's pid (SCM_CREDENTIALS) and when it came."""
-    data, ancdata, _, _ = sock.recvmsg(4096, socket.CMSG_SPACE(struct.calcsize("3i")))
-    pid = -1
+    """One datagram, its sender's pid (SCM_CREDENTIALS) and when the kernel received it.
+
+    The arrival time is the kernel's (SO_TIMESTAMPNS), not when this test got round to reading:
+    a datagram queued while the test was busy would otherwise look late, and the next one early.
+    """
+    space = socket.CMSG_SPACE(struct.calcsize("3i")) + socket.CMSG_SPACE(struct.calcsize("qq"))
+    data, ancdata, _, _ = sock.recvmsg(4096, space)
+    pid, at = -1, time.time()
     for level, kind, payload in ancdata:
         if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
             pid, _, _ = struct.unpack("3i", payload[: struct.calcsize("3i")])
-    return data.decode(), pid, time.monotonic()
+        elif level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = struct.unpack("qq", payload[: struct.calcsize("qq")])
+            at = sec + nsec * 1e-9
+    return data.decode(), pid, at
 
 
 def test_the_service_process_speaks_notify_and_stops_cleanly_on_sigterm(
@@ -220,6 +231,7 @@ def test_the_service_process_speaks_notify_and_stops_cleanly_on_sigterm(
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(str(sock_path))
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)
+    sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     sock.settimeout(15.0)
     ep = f"tcp/127.0.0.1:{free_port()}"
     config = write_config(tmp_path, ep)
