@@ -301,7 +301,6 @@ class Ocp:
         cost, g = self._eval(inputs, p[0:4], p[4:8], p[8 : 9 + n], p[9 + n :])
         box = ca.mmax(ca.fabs(ca.reshape(inputs, 3, n)) - ca.repmat(ca.DM(self.u_bound), 1, n))
         viol = ca.fmax(0, ca.fmax(-ca.mmin(g), box))
-        self._fast_raw = fast
         self._fast = ca.Function(
             "ocp_step",
             [w0, p, lam_x, lam_g],

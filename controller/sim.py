@@ -144,15 +144,10 @@ def run_metrics(run: RunResult) -> dict[str, Any]:
         if d.inequality["verify"][4] != 1.0 and not (d.reason or "").startswith("guarantee void")
     ]
     vta_ms = [d.timing_ms["vta"] for d in trig if "vta" in d.timing_ms]
-    measured = [
-        d for d in trig if (d.x is not None and d.reason is None) or (d.x is not None and d.solver)
-    ]
-    pose_err = [
-        np.linalg.norm(np.asarray(d.x)[:3] - run.states[d.k, :3])
-        for d in measured
-        if d.x is not None
-    ]
-    yaw_err = [float(np.asarray(d.x)[3] - run.states[d.k, 3]) for d in measured if d.x is not None]
+    # Every measurement a trigger took (x is the measured state there, None when lost).
+    errors = [np.asarray(d.x) - run.states[d.k] for d in trig if d.x is not None]
+    pose_err = [float(np.linalg.norm(e[:3])) for e in errors]
+    yaw_err = [float(e[3]) for e in errors]
     lost = sum(
         1
         for d in trig
