@@ -219,33 +219,17 @@ def plot_pareto(result: dict[str, Any], path: Any) -> Any:
         (s for s in summary if s["variant"].startswith(("periodic", "classic"))),
         key=lambda s: s["trigger_fraction"],
     )
-    ax.plot(
-        [s["trigger_fraction"] for s in per],
-        [s["cost_ratio"] for s in per],
-        "o-",
-        c="0.4",
-        label="periodic 1..5 (baseline)",
-    )
-    for s in per:
-        ax.annotate(
-            s["variant"].replace("periodic-", "p"),
-            (s["trigger_fraction"], s["cost_ratio"]),
-            fontsize=7,
-        )
     selfs = [s for s in summary if s["variant"].startswith("self")]
-    ax.plot(
-        [s["trigger_fraction"] for s in selfs],
-        [s["cost_ratio"] for s in selfs],
-        "s-",
-        c="tab:blue",
-        label="self (sigma)",
+    curves = (
+        (per, "o-", "0.4", "periodic 1..5 (baseline)", ("periodic-", "p")),
+        (selfs, "s-", "tab:blue", "self (sigma)", ("self-", "σ=")),
     )
-    for s in selfs:
-        ax.annotate(
-            s["variant"].replace("self-", "σ="),
-            (s["trigger_fraction"], s["cost_ratio"]),
-            fontsize=7,
-        )
+    for points, style, colour, label, (prefix, short) in curves:
+        xs = [s["trigger_fraction"] for s in points]
+        ys = [s["cost_ratio"] for s in points]
+        ax.plot(xs, ys, style, c=colour, label=label)
+        for s, x, y in zip(points, xs, ys, strict=True):
+            ax.annotate(s["variant"].replace(prefix, short), (x, y), fontsize=7)
     paper = [s for s in summary if s["variant"] == "paper"]
     if paper:
         ax.plot(
