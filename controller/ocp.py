@@ -69,6 +69,17 @@ class OcpSolution:
     max_violation: float
 
 
+_SQP_MAX_ITER = 15
+_QP_MAX_ITER = 60
+"""Caps on the fast solver's work (neither sqpmethod nor qrqp has a time limit). Over ten paper
+runs (seeds 1-5, classic and self, 1,561 solves) a warm-started solve took 2 SQP iterations at
+the median, 4 at p99 and 9 at most, but with CasADi's defaults (100 and 1000) one state ran to
+100 SQP iterations of 1,000 QP iterations each: 3.4 s before the IPOPT fallback, a stall of 23
+samples. With these caps that state gives up after 43 ms (QP iterations take 35-45 us), so
+that with the fallback (capped at dt / 2) a solve stays inside its 0.15 s sample; the same runs
+then fall back 4 times instead of 3."""
+
+
 def _sqp_options(jit: bool) -> dict[str, Any]:
     opts: dict[str, Any] = {
         "qpsol": "qrqp",
@@ -77,6 +88,7 @@ def _sqp_options(jit: bool) -> dict[str, Any]:
             "print_header": False,
             "print_info": False,
             "error_on_fail": False,
+            "max_iter": _QP_MAX_ITER,
         },
         "print_header": False,
         "print_iteration": False,
@@ -84,7 +96,7 @@ def _sqp_options(jit: bool) -> dict[str, Any]:
         "print_status": False,
         "hessian_approximation": "exact",
         "convexify_strategy": "eigen-clip",
-        "max_iter": 100,
+        "max_iter": _SQP_MAX_ITER,
         "max_iter_eig": 1000,
         "tol_pr": 1e-9,
         "tol_du": 1e-9,

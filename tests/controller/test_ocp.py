@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from controller.config import parse_config
+from controller.config import load_config, parse_config
 from controller.constraints import Geometry, visibility
 from controller.ocp import Ocp
 
@@ -77,3 +80,26 @@ def test_infeasible_start_reports_failure_not_exception() -> None:
     sol = ocp.solve(np.array([0.5, 3.0, 2.0, 2.5]), np.array(cfg.goal.pose))
     assert not sol.success
     assert sol.status.startswith("failed")
+
+
+def test_a_warm_start_that_stalled_the_fast_solver_now_gives_up_within_its_caps() -> None:
+    # The fast solver has no time limit, only iteration caps; with CasADi's defaults this
+    # warm start cost 100 SQP iterations of up to 1,000 QP iterations each (3.4 s) before the
+    # fallback. The caps stop it after 15 SQP iterations, and IPOPT still finds the optimum.
+    data = json.loads((Path(__file__).parents[1] / "data/ocp/warm-start-stall.json").read_text())
+    ocp = Ocp(load_config(data["scenario"]))
+    ocp._v_guess = np.array(data["v_guess"])
+    ocp._lam_x = np.array(data["lam_x"])
+    ocp._lam_g = np.array(data["lam_g"])
+    x0, goal = np.array(data["x0"]), np.array(data["goal"])
+    sol = ocp.solve(x0, goal, np.array(data["bias"]), np.array(data["radii"]))
+    fast = ocp._fast.stats()
+    assert fast["return_status"] == "Maximum_Iterations_Exceeded"
+    assert fast["iter_count"] <= 15
+    assert sol.success and sol.status == "fallback_ipopt"
+    # The same problem from a cold start (the fast solver converges there) has the same optimum.
+    cold = Ocp(load_config(data["scenario"])).solve(
+        x0, goal, np.array(data["bias"]), np.array(data["radii"])
+    )
+    assert cold.status == "solve_succeeded"
+    assert abs(sol.cost - cold.cost) <= 1e-6 * max(1.0, cold.cost)
