@@ -8,6 +8,7 @@ file. Angles are degrees only in keys ending in ``_deg``; everything else is SI.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import tomllib
@@ -309,10 +310,17 @@ class VisionConfig:
     with roll and pitch zero, as the vehicle model has them) or ``"full"`` (OpenCV's 6-DOF pose,
     projected). An estimate is rejected when its corner reprojection error exceeds
     ``max_reprojection_px`` or it lies more than ``max_jump_m`` from the prior.
+    ``threshold_windows_px`` are the window sizes of the detector's adaptive thresholding
+    (odd, evenly spaced: OpenCV's ``adaptiveThreshWinSizeMin/Max/Step``, default OpenCV's
+    ``[3, 13, 23]``); each window is one pass over the image. ``[3, 13]`` halves the detection
+    time and loses markers only in very murky water (see
+    :data:`controller.vision.detector.DEFAULT_THRESHOLD_WINDOWS_PX`; ``auv-servo detect
+    --threshold-windows`` tries windows on an image).
     """
 
     effects: bool = True
     refine_subpixel: bool = True
+    threshold_windows_px: tuple[int, ...] = (3, 13, 23)
     max_jump_m: float = 0.3
     max_reprojection_px: float = 3.0
     turbidity: float = 1.0
@@ -331,10 +339,23 @@ class VisionConfig:
         if not 1 <= self.jpeg_quality <= 100:
             raise _err("vision", "jpeg_quality", f"must be in [1, 100], got {self.jpeg_quality}")
         _non_negative("vision", "pose_error_m", self.pose_error_m)
+        _threshold_windows(self.threshold_windows_px)
         if self.pose_model not in ("level", "full"):
             raise _err(
                 "vision", "pose_model", f"must be 'level' or 'full', got {self.pose_model!r}"
             )
+
+
+def _threshold_windows(windows: tuple[int, ...]) -> None:
+    key = "threshold_windows_px"
+    if not 1 <= len(windows) <= 8:
+        raise _err("vision", key, f"must list 1 to 8 window sizes, got {len(windows)}")
+    for w in windows:
+        if not (3 <= w <= 255 and w % 2 == 1):
+            raise _err("vision", key, f"window sizes must be odd, 3 to 255 px, got {w}")
+    steps = {b - a for a, b in itertools.pairwise(windows)}
+    if len(steps) > 1 or any(step <= 0 for step in steps):
+        raise _err("vision", key, f"must be increasing and evenly spaced, got {list(windows)}")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

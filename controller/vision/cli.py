@@ -20,7 +20,7 @@ import numpy as np
 from controller.config import CameraConfig, TargetConfig
 from controller.errors import VisionError
 from controller.vision.camera import Camera
-from controller.vision.detector import MarkerDetector
+from controller.vision.detector import DEFAULT_THRESHOLD_WINDOWS_PX, MarkerDetector
 from controller.vision.pose import POSE_MODELS, PoseEstimator
 
 __all__ = ["detect_image", "register", "run_detect"]
@@ -69,6 +69,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "may be tilted); level: roll and pitch held at zero, as on the vehicle"
         ),
     )
+    parser.add_argument(
+        "--threshold-windows",
+        type=int,
+        nargs="+",
+        metavar="PX",
+        default=list(DEFAULT_THRESHOLD_WINDOWS_PX),
+        help=(
+            "adaptive-threshold window sizes, odd and evenly spaced, one pass over the image "
+            "each (default %(default)s, OpenCV's, as [vision] threshold_windows_px; 3 13 is "
+            "twice as fast: try it on your footage)"
+        ),
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.set_defaults(func=run_detect)
 
@@ -80,6 +92,7 @@ def detect_image(
     camera_file: str = "",
     marker_size: float = 0.2,
     pose_model: str = "full",
+    threshold_windows_px: tuple[int, ...] = DEFAULT_THRESHOLD_WINDOWS_PX,
 ) -> dict[str, Any]:
     """The ``detect`` result for one image as a JSON-ready dict.
 
@@ -88,12 +101,13 @@ def detect_image(
         "reprojection_error_px"}]}``; ``pose`` is ``[chi, y, z, psi]`` or ``None``.
 
     Raises:
-        VisionError: naming the image, dictionary or calibration file that is unusable.
+        VisionError: naming the image, dictionary, calibration file or threshold windows
+            that are unusable.
     """
     path = Path(image_path)
     if not (math.isfinite(marker_size) and marker_size > 0):
         raise VisionError(f"--marker-size must be a positive number of metres, got {marker_size}")
-    detector = MarkerDetector(dictionary)
+    detector = MarkerDetector(dictionary, threshold_windows_px=threshold_windows_px)
     if not path.is_file():
         raise VisionError(f"{path}: no such image file")
     raw = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
@@ -147,6 +161,7 @@ def run_detect(args: argparse.Namespace) -> int:
             camera_file=args.camera,
             marker_size=args.marker_size,
             pose_model=args.pose_model,
+            threshold_windows_px=tuple(args.threshold_windows),
         )
     except VisionError as err:
         print(f"auv-servo detect: {err}", file=sys.stderr)

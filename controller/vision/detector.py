@@ -7,7 +7,8 @@ Any predefined dictionary of ``cv2.aruco`` is accepted by its OpenCV name (``DIC
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import itertools
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -21,6 +22,7 @@ from controller.vision.camera import FloatArray
 __all__ = [
     "BORDER_MARGIN_PX",
     "COMPRESSED_ENCODINGS",
+    "DEFAULT_THRESHOLD_WINDOWS_PX",
     "RAW_ENCODINGS",
     "Detection",
     "MarkerDetector",
@@ -36,6 +38,14 @@ GrayImage = NDArray[np.uint8]
 
 BORDER_MARGIN_PX = 1.0
 """A marker with a corner nearer than this to the image edge is dropped (it may be cut)."""
+
+DEFAULT_THRESHOLD_WINDOWS_PX = (3, 13, 23)
+"""The adaptive-threshold windows, OpenCV's default (and ``[vision] threshold_windows_px``'s).
+``(3, 13)`` halves the detection time (two passes, which OpenCV runs in parallel, instead of
+three) and gave the same corner errors (median, p95, max) on 150 rendered frames from 0.35 to
+2 m up to turbidity 2, but at turbidity 3 lost one marker that the default found; in murky
+water a lost marker is a failsafe, so the default stays, and clear-water teams may choose the
+faster windows."""
 
 
 def _inside(corners: object, lo: float, hi_x: float, hi_y: float) -> bool:
@@ -83,14 +93,32 @@ class Detection:
 class MarkerDetector:
     """``cv2.aruco.ArucoDetector`` for one dictionary, with an optional id filter."""
 
-    def __init__(self, dictionary: str, *, refine_subpixel: bool = True) -> None:
-        """Detect markers of ``dictionary``; ``refine_subpixel`` turns on corner refinement.
+    def __init__(
+        self,
+        dictionary: str,
+        *,
+        refine_subpixel: bool = True,
+        threshold_windows_px: Sequence[int] = DEFAULT_THRESHOLD_WINDOWS_PX,
+    ) -> None:
+        """Detect markers of ``dictionary``; ``refine_subpixel`` turns on corner refinement;
+        ``threshold_windows_px`` are the adaptive-threshold window sizes, one pass over the
+        image each (odd and evenly spaced, as ``[vision] threshold_windows_px``).
 
         Raises:
-            VisionError: when the dictionary name is unknown.
+            VisionError: when the dictionary name is unknown or the windows are not odd,
+                increasing and evenly spaced.
         """
         self._name = dictionary
         params = cv2.aruco.DetectorParameters()
+        windows = [int(w) for w in threshold_windows_px]
+        steps = {b - a for a, b in itertools.pairwise(windows)}
+        if not windows or any(w < 3 or w % 2 == 0 for w in windows) or len(steps) > 1:
+            raise VisionError(f"threshold windows must be odd, >= 3, evenly spaced: {windows}")
+        if steps and min(steps) <= 0:
+            raise VisionError(f"threshold windows must be increasing: {windows}")
+        params.adaptiveThreshWinSizeMin = windows[0]
+        params.adaptiveThreshWinSizeMax = windows[-1]
+        params.adaptiveThreshWinSizeStep = steps.pop() if steps else 10
         if refine_subpixel:
             params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         # OpenCV groups nested square contours and keeps the outer one; the outline of the

@@ -59,7 +59,9 @@ class VisionSensor:
         self._cfg = cfg
         self._camera = Camera.from_config(cfg)
         self._detector = MarkerDetector(
-            cfg.target.dictionary, refine_subpixel=cfg.vision.refine_subpixel
+            cfg.target.dictionary,
+            refine_subpixel=cfg.vision.refine_subpixel,
+            threshold_windows_px=cfg.vision.threshold_windows_px,
         )
         self._target = TargetModel.from_config(cfg.target)
         self._estimator = PoseEstimator.from_config(cfg, self._camera)

@@ -31,6 +31,10 @@ def test_paper_scenario_values() -> None:
         ("[bogus]\nx = 1\n", "unknown section [bogus]"),
         ("[limits]\nu_max = -1\n", "[limits] u_max"),
         ("[start]\npose = [1, 2, 3, 4, 5]\n", "[pose] pose"),
+        ("[vision]\nthreshold_windows_px = [3, 12]\n", "[vision] threshold_windows_px"),
+        ("[vision]\nthreshold_windows_px = [3, 13, 33]\n", "evenly spaced"),
+        ("[vision]\nthreshold_windows_px = [13, 3]\n", "increasing"),
+        ("[vision]\nthreshold_windows_px = []\n", "1 to 8"),
         ("this is not toml", "not valid TOML"),
     ],
 )

@@ -110,3 +110,4 @@ def test_bad_inputs_exit_2_naming_them(tmp_path: Path, capsys: pytest.CaptureFix
     fs.release()
     assert "1280x720" in _bad(["detect", str(PHOTO), "--camera", str(sized)], capsys)
     assert "--marker-size" in _bad(["detect", str(PHOTO), "--marker-size", "-1"], capsys)
+    assert "[3, 12]" in _bad(["detect", str(PHOTO), "--threshold-windows", "3", "12"], capsys)

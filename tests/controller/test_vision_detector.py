@@ -156,3 +156,36 @@ def test_decode_frame_names_the_bad_frame(frame: Frame, needle: str) -> None:
         decode_frame(frame)
     assert needle in str(err.value)
     assert "frame 7" in str(err.value)
+
+
+def test_fewer_threshold_windows_find_the_same_markers_in_the_photo() -> None:
+    # [vision] threshold_windows_px = [3, 13] is the documented faster choice: on the real
+    # photo, also darkened, hazed, noisy, unevenly lit, halved and doubled, it finds the ids
+    # the default finds (corners differ by up to 2 px in haze, where the passes see different
+    # outlines; the rendered round trip measures accuracy against the truth).
+    gray = cv2.cvtColor(_photo(), cv2.COLOR_BGR2GRAY).astype(np.float64)
+    rng = np.random.default_rng(0)
+    ramp = np.linspace(0.3, 1.2, gray.shape[1])[None, :]
+    variants = {
+        "photo": gray,
+        "dark": gray * 0.2,
+        "haze": gray * 0.15 + 0.85 * 128.0,
+        "noise": gray + rng.normal(0.0, 15.0, gray.shape),
+        "haze and noise": gray * 0.3 + 0.7 * 128.0 + rng.normal(0.0, 6.0, gray.shape),
+        "uneven light": gray * ramp,
+        "half size": cv2.resize(gray, None, fx=0.5, fy=0.5),
+        "double size": cv2.resize(gray, None, fx=2.0, fy=2.0),
+    }
+    default = MarkerDetector("DICT_6X6_250")
+    fast = MarkerDetector("DICT_6X6_250", threshold_windows_px=(3, 13))
+    for name, image in variants.items():
+        img = np.clip(image, 0, 255).astype(np.uint8)
+        ids = [d.marker_id for d in default.detect(img)]
+        assert ids == [23, 40, 62, 98, 124, 203], name
+        assert [d.marker_id for d in fast.detect(img)] == ids, name
+
+
+def test_threshold_windows_must_be_odd_and_evenly_spaced() -> None:
+    for bad in ((), (4,), (3, 12), (3, 13, 33), (13, 3)):
+        with pytest.raises(VisionError, match="threshold windows"):
+            MarkerDetector("DICT_6X6_250", threshold_windows_px=bad)
