@@ -5,11 +5,17 @@ vehicle link) in this process on a loopback Zenoh endpoint, with the realtime fr
 (:class:`bridge.framepub.RealtimeCamera`: the synthetic camera at ``[camera] rate_hz`` over a
 plant that follows the published commands) in a separate process, as a camera driver would be.
 
-- *latency*: at each trigger that used a frame, from the moment the service takes the newest
-  frame to the moment its decision has been handed to Zenoh (CDR parse, JPEG decode, marker
-  detection, pose, OCP, trigger rule, JSON, publish). ``step_ms`` is the scheduler's own part
+- *latency*: at each trigger that used a frame, from the moment the sample starts and the
+  service takes the newest frame to the moment its decision has been handed to Zenoh (what is
+  left of the VTA, OCP, trigger rule, JSON, publish). ``step_ms`` is the scheduler's own part
   of it (its ``timing.step``), so the rest is the service's overhead. The frame's age when taken
   (0 to one camera period: frames and samples are not synchronised) is reported apart.
+- The loop observes a frame (CDR parse, JPEG decode, marker detection, candidate poses) as it
+  arrives when the next sample triggers (:meth:`bridge.service.Service.look_ahead`); a trigger
+  whose frame arrived too late for that observes it itself. ``latency_ahead_ms`` and
+  ``latency_inline_ms`` split the latency by the two cases, ``observe_ahead_ms`` is the time
+  of each observation made ahead (at a trigger or not). The inline case is what a camera
+  triggered in step with the samples would see.
 - *jitter*: for every sample run, how late it started after its absolute deadline
   ``t0 + k * dt``. ``baseline_jitter_ms`` is the same measure for a loop that only sleeps to
   the same deadlines, run just before on the same machine: the part of the jitter that is the
@@ -99,8 +105,9 @@ def bench_service(
 
     Returns:
         ``{"dt_s", "duration_s", "samples", "triggers", "failsafes", "latency_ms",
-        "step_ms", "frame_age_ms", "jitter_ms", "baseline_jitter_ms", "overruns",
-        "skipped"}``, each ``*_ms`` a ``{"p50", "p99", "max", "n"}``.
+        "latency_ahead_ms", "latency_inline_ms", "observe_ahead_ms", "step_ms",
+        "frame_age_ms", "jitter_ms", "baseline_jitter_ms", "overruns", "skipped"}``, each
+        ``*_ms`` a ``{"p50", "p99", "max", "n"}``.
 
     Raises:
         RuntimeError: when the camera process fails.
@@ -166,6 +173,13 @@ def bench_service(
         "triggers": counters["triggers"],
         "failsafes": counters["failsafes"],
         "latency_ms": _ms(stats.latency_ns),
+        "latency_ahead_ms": _ms(
+            [v for v, a in zip(stats.latency_ns, stats.observed_ahead, strict=True) if a]
+        ),
+        "latency_inline_ms": _ms(
+            [v for v, a in zip(stats.latency_ns, stats.observed_ahead, strict=True) if not a]
+        ),
+        "observe_ahead_ms": _ms(stats.ahead_ns),
         "step_ms": _ms([round(v * 1e6) for v in stats.step_ms]),
         "frame_age_ms": _ms(stats.frame_age_ns),
         "jitter_ms": _ms(stats.lateness_ns),

@@ -77,7 +77,7 @@ from controller.config import Config, config_digest
 from controller.constraints import Geometry
 from controller.records import ZERO_COMMAND, Command, Decision, Measurement, State
 from controller.scheduler import Scheduler
-from controller.vision.sensor import VisionSensor
+from controller.vision.sensor import FrameView, VisionSensor
 
 __all__ = [
     "FAULT_PREFIXES",
@@ -159,10 +159,13 @@ class LoopStats:
 
     Attributes:
         lateness_ns: per sample run, how long after its deadline it started (the jitter).
-        latency_ns: per trigger that used a frame, from taking the frame to the decision being
-            published (decode, detect, pose, OCP, rule, publish).
+        latency_ns: per trigger that used a frame, from taking the frame at the sample to the
+            decision being published (what is left of the VTA, OCP, rule, publish).
         frame_age_ns: per such trigger, how old the frame was when taken.
         step_ms: per such trigger, the scheduler's own time (``timing.step``: VTA, OCP, rule).
+        observed_ahead: per such trigger, whether its frame had been observed (decoded,
+            detected, candidate poses) before the sample started (:meth:`Service.look_ahead`).
+        ahead_ns: per frame observed ahead, how long that took (used at a trigger or not).
         overruns: samples that ended after the next deadline.
         skipped: samples not run because of overruns.
     """
@@ -171,6 +174,8 @@ class LoopStats:
     latency_ns: list[int] = field(default_factory=list)
     frame_age_ns: list[int] = field(default_factory=list)
     step_ms: list[float] = field(default_factory=list)
+    observed_ahead: list[bool] = field(default_factory=list)
+    ahead_ns: list[int] = field(default_factory=list)
     overruns: int = 0
     skipped: int = 0
 
@@ -182,6 +187,20 @@ def _wrap(angle: float) -> float:
 def _join(*parts: str | None) -> str | None:
     kept = [p for p in parts if p]
     return "; ".join(kept) if kept else None
+
+
+_AHEAD_GUESS_MS = 5.0
+"""The observation time :meth:`Service.look_ahead` assumes before it has measured one."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Ahead:
+    """A camera payload observed before its trigger: its ``seq``, the view, and whether the
+    payload itself parsed (a CDR error leaves the frame unused)."""
+
+    seq: int
+    view: FrameView
+    payload_ok: bool
 
 
 _COUNTERS = (
@@ -266,6 +285,9 @@ class Service:
         self._counters = dict.fromkeys(_COUNTERS, 0)
         self._frame: RawFrame | None = None
         self._used: RawFrame | None = None
+        self._ahead: _Ahead | None = None
+        self._observe_ms = _AHEAD_GUESS_MS
+        self._was_ahead = False
         self._taken_ns = 0
         self._last_k = -1
         self._send_by_ns: int | None = None
@@ -415,18 +437,62 @@ class Service:
         )
 
     # ------------------------------------------------------------------ the sample
-    def _measure(self, prior: State | None) -> Measurement:
-        raw = self._frame
-        self._taken_ns = time.monotonic_ns()
-        if raw is None:  # not reached: the camera check runs first
-            return Measurement(state=None, reason="camera_stale: no frame received")
+    def _observe(self, raw: RawFrame) -> _Ahead:
+        """The prior-free part of the VTA on a camera payload: CDR, decode, detect, poses."""
+        start = time.perf_counter()
         try:
             frame = decode_compressed_image(raw.payload)
         except FrameError as err:
-            self._counters["bad_frames"] += 1
-            return Measurement(state=None, reason=f"bad_frame: {err}")
-        self._used = raw
-        meas = self.sensor.from_frame(frame, prior)  # it sets its own error bound
+            view = FrameView((), f"bad_frame: {err}", (time.perf_counter() - start) * 1e3)
+            return _Ahead(seq=raw.seq, view=view, payload_ok=False)
+        view = self.sensor.observe(frame)
+        ms = (time.perf_counter() - start) * 1e3
+        self._observe_ms = ms
+        return _Ahead(seq=raw.seq, view=replace(view, ms=ms), payload_ok=True)
+
+    def look_ahead(self, k: int, *, time_left_ns: int | None = None) -> bool:
+        """Observe the newest frame now when sample ``k`` will trigger, so that the trigger is
+        left only the choice by the prior, the checks, the OCP and the rule.
+
+        A camera is not synchronised with the samples: a frame usually arrives tens of
+        milliseconds before the sample that uses it, and its decoding, detection and candidate
+        poses (:meth:`VisionSensor.observe`: a function of the frame alone) can run then. The
+        result is what the trigger would have computed from the same frame (the decisions are
+        the same), and a newer frame replaces it. Nothing is done when the state is not
+        active, the sample will not trigger, the newest frame was observed already, or
+        ``time_left_ns`` (until the sample's deadline) is less than twice the last observation
+        time plus 1 ms. Called by the loops
+        between samples, on the loop's thread.
+
+        Returns:
+            True when a frame was observed.
+        """
+        if self._state not in _ACTIVE or not self.scheduler.triggers_at(k):
+            return False
+        raw = self.endpoints.latest_frame()
+        if raw is None or (self._ahead is not None and self._ahead.seq == raw.seq):
+            return False
+        if time_left_ns is not None and time_left_ns < (2.0 * self._observe_ms + 1.0) * 1e6:
+            return False
+        ahead = self._observe(raw)
+        self._ahead = ahead
+        self.stats.ahead_ns.append(round(ahead.view.ms * 1e6))
+        return True
+
+    def _measure(self, prior: State | None) -> Measurement:
+        raw = self._frame
+        self._taken_ns = time.monotonic_ns()
+        start = time.perf_counter()
+        if raw is None:  # not reached: the camera check runs first
+            return Measurement(state=None, reason="camera_stale: no frame received")
+        ahead = self._ahead
+        self._was_ahead = ahead is not None and ahead.seq == raw.seq
+        if ahead is None or ahead.seq != raw.seq:
+            ahead = self._observe(raw)
+        self._ahead = ahead  # a later trigger on the same frame (a slow camera) reuses it
+        if ahead.payload_ok:
+            self._used = raw
+        meas = self.sensor.measure(ahead.view, prior, start=start)
         if meas.reason is not None and meas.reason.startswith("bad_frame"):
             self._counters["bad_frames"] += 1
         return meas
@@ -500,6 +566,7 @@ class Service:
         notes = self._apply_commands()
         self._frame = self.endpoints.latest_frame()
         self._used = None
+        self._was_ahead = False
         stamp = self.t0_ns + k * self.dt_ns
         dec = self._decide(k, stamp, now_ns)
         used = self._used
@@ -507,12 +574,15 @@ class Service:
         payload = decision_payload(dec, vehicle=self.vehicle, state=self._state, reason=reason)
         if used is not None:
             payload["timing"]["frame_age"] = (self._taken_ns - used.arrival_ns) / 1e6
+            if self._was_ahead and self._ahead is not None:
+                payload["timing"]["vta_ahead"] = self._ahead.view.ms
         self._publish(payload)
         if used is not None:
             done = time.monotonic_ns()
             self.stats.latency_ns.append(done - self._taken_ns)
             self.stats.frame_age_ns.append(self._taken_ns - used.arrival_ns)
             self.stats.step_ms.append(float(dec.timing_ms.get("step", 0.0)))
+            self.stats.observed_ahead.append(self._was_ahead)
         self._record(payload, used)
         c = self._counters
         c["samples"] += 1
@@ -645,6 +715,10 @@ class _Guard:
             self._action()
 
 
+_POLL_S = 0.05
+"""The longest the realtime loop waits between looks at ``stop`` and the camera."""
+
+
 def run_realtime(
     service: Service,
     stop: threading.Event,
@@ -678,10 +752,14 @@ def run_realtime(
             if end is not None and deadline >= end:
                 break
             now = clock()
-            if now < deadline:
-                if stop.wait((deadline - now) / 1e9):
-                    break
+            while now < deadline and not stop.is_set():
+                # Between samples: observe the newest frame if the next sample triggers, and
+                # wake for each frame that arrives (at most _POLL_S apart, to see stop).
+                if not service.look_ahead(k, time_left_ns=deadline - now):
+                    service.endpoints.wait_frame(min((deadline - now) / 1e9, _POLL_S))
                 now = clock()
+            if stop.is_set():
+                break
             stats.lateness_ns.append(now - deadline)
             if guard is not None:
                 guard.arm(deadline + dt_ns)
@@ -788,6 +866,7 @@ def run_lockstep(
                 )
                 break
             time.sleep(0.0005)
+        service.look_ahead(tick.k)  # the path a realtime trigger takes, with the same result
         service.step(tick.k)
     return service.stats
 

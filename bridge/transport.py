@@ -195,7 +195,7 @@ def open_session(
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class RawFrame:
-    """A camera payload as it arrived, not decoded (decoding waits for a trigger).
+    """A camera payload as it arrived, not decoded (the service's loop decodes it).
 
     Attributes:
         payload: the CDR ``CompressedImage`` bytes.
@@ -246,6 +246,7 @@ class ServiceEndpoints:
         self._lock = threading.Lock()
         self._frame: RawFrame | None = None
         self._frames = 0
+        self._arrived = threading.Event()
         self._commands: queue.Queue[bytes] = queue.Queue(maxsize=max_commands)
         self.commands_dropped = 0
         self.status_errors = 0
@@ -264,6 +265,7 @@ class ServiceEndpoints:
         with self._lock:
             self._frames += 1
             self._frame = RawFrame(payload=raw, arrival_ns=now, seq=self._frames)
+        self._arrived.set()
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         raw = sample.payload.to_bytes()
@@ -287,6 +289,13 @@ class ServiceEndpoints:
         """The newest camera payload, or ``None`` when none came yet."""
         with self._lock:
             return self._frame
+
+    def wait_frame(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for a frame to arrive after the last call; True if one did
+        (the loop's way to look at frames as they come, see :meth:`Service.look_ahead`)."""
+        arrived = self._arrived.wait(max(0.0, timeout_s))
+        self._arrived.clear()
+        return arrived
 
     @property
     def frames_received(self) -> int:

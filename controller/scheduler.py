@@ -108,12 +108,20 @@ class Scheduler:
         return State(*(float(v) for v in self._plan.states[j]))
 
     # ------------------------------------------------------------------ the step
+    def triggers_at(self, k: int) -> bool:
+        """Whether :meth:`step` at sample ``k`` will measure (no plan covers ``k``, or ``k`` is
+        the chosen trigger instant): a driver may get the measurement ready before."""
+        plan = self._plan
+        return not (
+            plan is not None and k < self._next and 0 <= k - self._k_i < plan.inputs.shape[0]
+        )
+
     def step(self, k: int, measure: MeasureFn) -> Decision:
         """Decide the command for sample ``k``; calls ``measure`` only at a trigger."""
         t_start = self.timer()
         stamp = self.t0_ns + k * self.dt_ns
         plan = self._plan
-        if plan is not None and k < self._next and 0 <= k - self._k_i < plan.inputs.shape[0]:
+        if plan is not None and not self.triggers_at(k):
             j = k - self._k_i
             return Decision(
                 k=k,

@@ -1,8 +1,14 @@
 """The vision tracking algorithm (VTA) as one object: frame in, measured state out.
 
 :class:`VisionSensor` is what the simulation (``sim --vision``), the replay and the live service
-call at a trigger instant. Faults in the data are outcomes, not exceptions: a frame that cannot
-be decoded, a marker that is not in view, or an estimate that fails a sanity check give a
+call at a trigger instant. It runs in two steps, :meth:`VisionSensor.observe` (decode, detect,
+the candidate poses: a function of the frame alone) and :meth:`VisionSensor.measure` (the
+choice among the candidates by the scheduler's prior, and the checks), so that a driver may
+run the first as soon as a frame arrives and only the second at the trigger;
+:meth:`VisionSensor.from_frame` is the two in a row, with the same result.
+
+Faults in the data are outcomes, not exceptions: a frame that cannot be decoded, a marker that
+is not in view, or an estimate that fails a sanity check give a
 :class:`~controller.records.Measurement` with ``state=None`` and a ``reason``:
 
 - ``"target_lost"``: the configured marker (no marker of a board) is not in the frame;
@@ -23,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
 import cv2
 
@@ -31,14 +38,42 @@ from controller.errors import VisionError
 from controller.records import Frame, MarkerObservation, Measurement, State
 from controller.vision.camera import Camera, FloatArray
 from controller.vision.detector import MarkerDetector, decode_frame
-from controller.vision.pose import PoseEstimate, PoseEstimator, state_distance
+from controller.vision.pose import PoseCandidate, PoseEstimate, PoseEstimator, state_distance
 from controller.vision.render import BgrImage, MarkerRenderer
 from controller.vision.target import TargetModel
 
-__all__ = ["RANGE_MARGIN", "VisionSensor"]
+__all__ = ["RANGE_MARGIN", "FrameView", "PoseFit", "VisionSensor"]
 
 RANGE_MARGIN = 1.2
 """An estimate farther than ``RANGE_MARGIN * limits.range_max`` from the marker is rejected."""
+
+
+@dataclass(frozen=True, slots=True)
+class PoseFit:
+    """The image points of one fit (one detected marker, or a board's detected markers) and
+    its candidate poses, lowest reprojection error first (:meth:`PoseEstimator.candidates`)."""
+
+    corners_px: FloatArray
+    candidates: tuple[PoseCandidate, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class FrameView:
+    """What one frame shows before any prior is known (:meth:`VisionSensor.observe`).
+
+    Attributes:
+        fits: the fits with at least one candidate pose, in detection (id) order.
+        reason: ``"bad_frame: ..."``, ``"target_lost"`` or ``"rejected: no pose solution for
+            the corners"`` when there is nothing to choose from, else ``None``.
+        ms: the wall time it took (decode, detect, candidates).
+    """
+
+    fits: tuple[PoseFit, ...]
+    reason: str | None
+    ms: float
+
+
+_NO_POSE = "rejected: no pose solution for the corners"
 
 
 class VisionSensor:
@@ -105,23 +140,26 @@ class VisionSensor:
 
         Returns:
             The measurement; ``vta_ms`` is the wall time of decode + detect + pose.
+            ``measure(observe(frame), prior)`` gives the same, its ``vta_ms`` the second step's.
         """
+        start = time.perf_counter()
+        return self.measure(self.observe(frame), prior, start=start)
+
+    def observe(self, frame: Frame) -> FrameView:
+        """The part of the VTA that needs no prior: decode, detect, candidate poses."""
         start = time.perf_counter()
         try:
             gray = decode_frame(frame)
         except VisionError as err:
-            return Measurement(state=None, reason=f"bad_frame: {err}", vta_ms=_ms(start))
+            return FrameView((), f"bad_frame: {err}", _ms(start))
         cam = self._camera
         if gray.shape != (cam.height, cam.width):
-            return Measurement(
-                state=None,
-                reason=(
-                    f"bad_frame: frame {frame.stamp_ns} is {gray.shape[1]}x{gray.shape[0]}, "
-                    f"the camera is {cam.width}x{cam.height}"
-                ),
-                vta_ms=_ms(start),
+            why = (
+                f"bad_frame: frame {frame.stamp_ns} is {gray.shape[1]}x{gray.shape[0]}, "
+                f"the camera is {cam.width}x{cam.height}"
             )
-        return self._measure(gray, prior, start)
+            return FrameView((), why, _ms(start))
+        return self._view(gray, start)
 
     def from_image(self, image: BgrImage, prior: State | None) -> Measurement:
         """The VTA on an already decoded grey or BGR image of the camera's size.
@@ -134,7 +172,7 @@ class VisionSensor:
         if image.shape[:2] != (cam.height, cam.width):
             size = f"{image.shape[1]}x{image.shape[0]}"
             raise VisionError(f"image is {size}, the camera is {cam.width}x{cam.height}")
-        return self._measure(image, prior, start)
+        return self.measure(self._view(image, start), prior, start=start)
 
     def render(self, x_true: State, *, seed: int, stamp_ns: int) -> tuple[Frame, FloatArray]:
         """The synthetic camera's JPEG frame at the true state, and the exact marker corners.
@@ -172,26 +210,43 @@ class VisionSensor:
         frame, _ = self.render(x_true, seed=seed, stamp_ns=stamp_ns)
         return self.from_frame(frame, prior)
 
-    def _measure(self, image: BgrImage, prior: State | None, start: float) -> Measurement:
+    def _view(self, image: BgrImage, start: float) -> FrameView:
         model = self._target
         detections = self._detector.detect(image, model.ids)
         if not detections:
-            return Measurement(state=None, reason="target_lost", vta_ms=_ms(start))
-        best: tuple[PoseEstimate, FloatArray] | None = None
+            return FrameView((), "target_lost", _ms(start))
         if model.is_board:  # every detected marker of the board in one fit
             obj, img, _ = model.match(detections)
-            est = self._estimator.estimate_points(obj, img, prior)
-            best = None if est is None else (est, img)
-        else:
-            for det in detections:  # a marker id seen twice: keep the better of the two
-                est = self._estimator.estimate(det.corners_px, prior)
-                if est is not None and (best is None or _better(est, best[0], prior)):
-                    best = (est, det.corners_px)
-        if best is None:
-            return Measurement(
-                state=None, reason="rejected: no pose solution for the corners", vta_ms=_ms(start)
-            )
+            fits = [PoseFit(img, tuple(self._estimator.candidates(img, obj)))]
+        else:  # a marker id seen twice: both are fits, the prior picks (see measure)
+            fits = [
+                PoseFit(det.corners_px, tuple(self._estimator.candidates(det.corners_px)))
+                for det in detections
+            ]
+        kept = tuple(f for f in fits if f.candidates)
+        return FrameView(kept, None if kept else _NO_POSE, _ms(start))
+
+    def measure(
+        self, view: FrameView, prior: State | None, *, start: float | None = None
+    ) -> Measurement:
+        """The measurement of an observed frame under the scheduler's ``prior``: the pose
+        chosen among the candidates (:meth:`PoseEstimator.choose`), then :meth:`check`.
+
+        ``vta_ms`` is the time since ``start`` (a :func:`time.perf_counter` value), by default
+        the time this call took.
+        """
+        start = time.perf_counter() if start is None else start
+        if view.reason is not None:
+            return Measurement(state=None, reason=view.reason, vta_ms=_ms(start))
+        best: tuple[PoseEstimate, FloatArray] | None = None
+        for fit in view.fits:
+            est = self._estimator.choose(fit.candidates, prior)
+            if est is not None and (best is None or _better(est, best[0], prior)):
+                best = (est, fit.corners_px)
+        if best is None:  # not reached: a view without a reason has a candidate
+            return Measurement(state=None, reason=_NO_POSE, vta_ms=_ms(start))
         est, corners = best
+        model = self._target
         state = est.chosen.state
         observation = MarkerObservation(
             marker_id=model.ids[0],

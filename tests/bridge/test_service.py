@@ -652,3 +652,55 @@ def test_serve_on_a_port_in_use_is_exit_2_naming_the_endpoint(
     err = capsys.readouterr().err
     assert err.startswith("auv-servo serve: error: cannot open the Zenoh session")
     assert ep in err
+
+
+# ---------------------------------------------------------------------- observing ahead
+
+
+def test_a_frame_observed_ahead_gives_the_decision_the_trigger_would_have_made(
+    tmp_path: Path,
+) -> None:
+    cfg = paper_short("periodic")
+    with _rig(tmp_path, cfg) as ahead, _rig(tmp_path / "inline", cfg) as inline:
+        for r in (ahead, inline):
+            r.command({"command": "start"})
+        assert not ahead.svc.look_ahead(0)  # idle until sample 0 applies the start
+        frames = [ahead.frame(START_POSE, 0), ahead.frame(State(-1.1, 0.4, 0.08, -0.38), 1)]
+        got: list[dict[str, Any]] = []
+        for k in range(4):  # periodic, period 2: samples 0 and 2 trigger
+            frame = frames[k // 2]
+            if k % 2 == 0:
+                for r in (ahead, inline):
+                    r.send_frame(frame)
+            if k == 0:
+                inline.step(0)
+                got.append(ahead.step(0))  # the start is applied here: nothing observed yet
+                continue
+            observed = ahead.svc.look_ahead(k)
+            assert observed == (k == 2)  # only before a trigger, once per frame
+            assert not ahead.svc.look_ahead(k)
+            p, q = ahead.step(k), inline.step(k)
+            assert compared(p) == compared(q)
+            assert ("vta_ahead" in p["timing"]) == observed
+            assert "vta_ahead" not in q["timing"]
+            got.append(p)
+        assert [p["triggered"] for p in got] == [True, False, True, False]
+        assert ahead.svc.stats.observed_ahead == [False, True]
+        assert len(ahead.svc.stats.ahead_ns) == 1
+
+
+def test_no_frame_is_observed_ahead_without_time_for_it(rig: Rig) -> None:
+    start_servoing(rig, 0)
+    rig.send_frame(rig.frame(START_POSE, 1))
+    assert not rig.svc.look_ahead(1, time_left_ns=500_000)  # 0.5 ms before the deadline
+    assert rig.svc.look_ahead(1, time_left_ns=100_000_000)
+
+
+def test_a_malformed_frame_observed_ahead_is_still_rejected_at_the_trigger(rig: Rig) -> None:
+    start_servoing(rig, 0)
+    rig.send_raw(b"\x00\x01\x00\x00garbage")
+    assert rig.svc.look_ahead(1)
+    p = rig.step(1)
+    assert p["state"] == "failsafe"
+    assert p["reason"].startswith("bad_frame")
+    assert rig.svc.counters["bad_frames"] == 1

@@ -30,7 +30,9 @@ def test_applies_exactly_the_planned_inputs_and_measures_only_at_triggers() -> N
     k_i = 0
     for k in range(40):
         k_box[0] = k
+        will = sched.triggers_at(k)  # what a driver asks before, to get a frame ready
         d = sched.step(k, measure)
+        assert d.triggered == will
         if d.triggered:
             assert d.d == 4 and len(d.plan) == cfg.model.horizon
             plan, k_i = d.plan, k

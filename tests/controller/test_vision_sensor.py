@@ -141,3 +141,29 @@ def test_behind_the_marker_plane_is_target_lost_not_an_error() -> None:
     assert (m.state, m.reason, m.observation) == (None, "target_lost", None)
     with pytest.raises(VisionError, match="chi"):
         sensor.render(State(0.05, 0.0, 0.0, 0.0), seed=0, stamp_ns=0)
+
+
+def test_observe_then_measure_is_from_frame() -> None:
+    # The service observes a frame as it arrives and measures at the trigger: the result must
+    # be the one the trigger would have computed itself, for every kind of outcome.
+    sensor = VisionSensor(Config())
+    frames = [
+        sensor.render(x, seed=i, stamp_ns=i)[0]
+        for i, x in enumerate((X, X._replace(chi=-0.7, y=0.1), State(-1.0, 0.0, 0.0, 0.9)))
+    ]
+    frames.append(Frame(stamp_ns=9, encoding="jpeg", data=b"\xff\xd8junk"))
+    priors = [None, X, State(-0.9, 0.3, 0.05, -0.2)]
+    outcomes = set()
+    for frame in frames:
+        view = sensor.observe(frame)
+        assert view.ms > 0.0
+        for prior in priors:
+            a, b = sensor.from_frame(frame, prior), sensor.measure(view, prior)
+            assert (a.state, a.reason, a.observation, a.error_bound) == (
+                b.state,
+                b.reason,
+                b.observation,
+                b.error_bound,
+            )
+            outcomes.add((a.reason or "ok").split(":")[0])
+    assert outcomes == {"ok", "target_lost", "bad_frame", "rejected"}
