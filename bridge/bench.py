@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from bridge.notify import Notifier
-from bridge.service import Service, serve
+from bridge.service import Service, ServiceOptions, serve
 from controller.config import load_config
 
 __all__ = ["bench_service", "sleep_jitter_ns"]
@@ -91,6 +91,7 @@ def bench_service(
     baseline_s: float = 10.0,
     python: str | None = None,
     state_dir: Path | None = None,
+    look_ahead: bool = True,
 ) -> dict[str, Any]:
     """Run the service for ``duration_s`` at sample period ``dt`` against a camera process.
 
@@ -102,6 +103,8 @@ def bench_service(
         baseline_s: how long the sleep-only baseline runs first (0: none).
         python: the interpreter for the camera process (default this one).
         state_dir: keep the run's flight files here (default a temporary folder, deleted).
+        look_ahead: observe frames as they arrive (the default); False makes every trigger
+            observe its own frame, as with a camera triggered in step with the samples.
 
     Returns:
         ``{"dt_s", "duration_s", "samples", "triggers", "failsafes", "latency_ms",
@@ -150,6 +153,7 @@ def bench_service(
             stats = serve(
                 cfg,
                 stop,
+                options=ServiceOptions(look_ahead=look_ahead),
                 vehicle_link=False,
                 duration_s=duration_s,
                 notifier=Notifier(),
@@ -169,6 +173,7 @@ def bench_service(
     return {
         "dt_s": dt,
         "duration_s": duration_s,
+        "look_ahead": look_ahead,
         "samples": counters["samples"],
         "triggers": counters["triggers"],
         "failsafes": counters["failsafes"],

@@ -37,13 +37,18 @@ def _registrars() -> list[Callable[[argparse._SubParsersAction[argparse.Argument
 
 
 def _bench_service(args: argparse.Namespace) -> dict[str, object]:
-    """The live service's section of ``bench``: frame-to-decision latency and loop jitter."""
+    """The live service's section of ``bench``: frame-to-decision latency and loop jitter,
+    then half as long with every trigger observing its own frame (``--no-look-ahead``)."""
     seconds = float(getattr(args, "service_seconds", 120.0))
     if seconds <= 0:
         return {}
     from bridge.bench import bench_service
 
-    return {"service": bench_service(duration_s=seconds)}
+    print(f"bench: the live service, {seconds:g} s + {seconds / 2:g} s ...", file=sys.stderr)
+    return {
+        "service": bench_service(duration_s=seconds),
+        "service_no_look_ahead": bench_service(duration_s=seconds / 2, look_ahead=False),
+    }
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -102,6 +102,15 @@ def _register_serve(sub: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="consecutive samples at the goal before holding (default 5)",
     )
     p.add_argument(
+        "--no-look-ahead",
+        dest="look_ahead",
+        action="store_false",
+        help=(
+            "decode and detect a frame only at the trigger that uses it, not as it arrives "
+            "(less CPU between triggers, about 2 ms more latency at each)"
+        ),
+    )
+    p.add_argument(
         "--lockstep",
         action="store_true",
         help=(
@@ -135,6 +144,7 @@ def run_serve(args: argparse.Namespace) -> int:
             hold_yaw_rad=args.hold_yaw,
             hold_samples=args.hold_samples,
             lockstep=args.lockstep,
+            look_ahead=args.look_ahead,
         )
     except (ControllerError, ValueError) as err:
         return _fail(str(err))

@@ -112,6 +112,9 @@ class ServiceOptions:
             this multiple of its bound (hysteresis, so that noise does not flip the state).
         lockstep: run on the ticks of a simulated plant instead of the clock (tests).
         lockstep_wait_s: how long a tick waits for the frames and commands it announces.
+        look_ahead: observe frames as they arrive before a trigger (:meth:`Service.look_ahead`);
+            off, every trigger decodes and detects its frame itself (a camera triggered in
+            step with the samples gets nothing from looking ahead).
     """
 
     hold_radius_m: float = 0.03
@@ -120,6 +123,7 @@ class ServiceOptions:
     release_factor: float = 2.0
     lockstep: bool = False
     lockstep_wait_s: float = 5.0
+    look_ahead: bool = True
 
     def __post_init__(self) -> None:
         for key in ("hold_radius_m", "hold_yaw_rad", "lockstep_wait_s"):
@@ -467,6 +471,8 @@ class Service:
         Returns:
             True when a frame was observed.
         """
+        if not self.options.look_ahead:
+            return False
         if self._state not in _ACTIVE or not self.scheduler.triggers_at(k):
             return False
         raw = self.endpoints.latest_frame()

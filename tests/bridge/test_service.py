@@ -696,6 +696,16 @@ def test_no_frame_is_observed_ahead_without_time_for_it(rig: Rig) -> None:
     assert rig.svc.look_ahead(1, time_left_ns=100_000_000)
 
 
+def test_serve_no_look_ahead_observes_only_at_the_trigger(tmp_path: Path) -> None:
+    with _rig(tmp_path, paper_short(), look_ahead=False) as rig:
+        start_servoing(rig, 0)
+        rig.send_frame(rig.frame(START_POSE, 1))
+        assert not rig.svc.look_ahead(1)
+        p = rig.step(1)
+        assert p["triggered"] and "vta_ahead" not in p["timing"]
+        assert rig.svc.stats.observed_ahead == [False, False]
+
+
 def test_a_malformed_frame_observed_ahead_is_still_rejected_at_the_trigger(rig: Rig) -> None:
     start_servoing(rig, 0)
     rig.send_raw(b"\x00\x01\x00\x00garbage")
