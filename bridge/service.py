@@ -462,11 +462,11 @@ class Service:
         milliseconds before the sample that uses it, and its decoding, detection and candidate
         poses (:meth:`VisionSensor.observe`: a function of the frame alone) can run then. The
         result is what the trigger would have computed from the same frame (the decisions are
-        the same), and a newer frame replaces it. Nothing is done when the state is not
-        active, the sample will not trigger, the newest frame was observed already, or
-        ``time_left_ns`` (until the sample's deadline) is less than twice the last observation
-        time plus 1 ms. Called by the loops
-        between samples, on the loop's thread.
+        the same), and a newer frame replaces it. Nothing is done when ``look_ahead`` is off
+        in the options, the state is not active, the sample will not trigger, the newest frame
+        was observed already, or ``time_left_ns`` (until the sample's deadline) is less than
+        twice the last observation time plus 1 ms. Called by the loops between samples, on
+        the loop's thread.
 
         Returns:
             True when a frame was observed.
