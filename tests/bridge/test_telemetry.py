@@ -108,6 +108,17 @@ def _telemetry(*args: str) -> Lines:
     return Lines(proc)
 
 
+def _matched(pub: zenoh.Publisher, timeout: float = 10.0) -> bool:
+    """Wait until a subscriber somewhere matches ``pub`` (Zenoh routes puts only to those)."""
+    deadline = time.monotonic() + timeout
+    # The stubs of eclipse-zenoh 1.10 say bool; at run time it is a MatchingStatus.
+    while not bool(getattr(pub.matching_status, "matching", pub.matching_status)):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def _finish(lines: Lines, timeout: float = 10.0) -> int:
     try:
         return lines.proc.wait(timeout=timeout)
@@ -128,6 +139,9 @@ def test_json_lines_show_decisions_joins_and_leaves(
     try:
         # Alive before telemetry started: liveliness history reports it as a join.
         assert json.loads(lines.next()) == {"event": "join", "vehicle": "rov1"}
+        # The join is printed from the liveliness subscriber; the decision subscriber may not
+        # have reached this session yet, and a put before it does goes nowhere.
+        assert _matched(pub)
         sent = [payload("rov1", k, triggered=k % 2 == 0) for k in range(2)]
         for p in sent:
             pub.put(encode_json(p))
@@ -163,13 +177,15 @@ def test_the_table_follows_one_vehicle_and_sigterm_ends_it(
     ep, vehicle = vehicle_endpoint
     rov1 = VehicleKeys.of("rov1")
     token = vehicle.liveliness().declare_token(rov1.alive)
+    pub = vehicle.declare_publisher(rov1.decision)
     lines = _telemetry("--connect", ep, "--vehicle", "rov1")
     try:
         assert lines.next() == TABLE_HEADER
         assert lines.next() == "+ rov1 joined"
+        assert _matched(pub)  # see test_json_lines_show_decisions_joins_and_leaves
         vehicle.put(VehicleKeys.of("rov9").decision, encode_json(payload("rov9", 1)))
         mine = payload("rov1", 3, triggered=False)
-        vehicle.put(rov1.decision, encode_json(mine))
+        pub.put(encode_json(mine))
         assert lines.next() == format_decision(mine)  # rov9's decision was not subscribed to
         token.undeclare()  # type: ignore[no-untyped-call]
         assert lines.next() == "- rov1 left"
