@@ -206,6 +206,25 @@ def _sweep(args: argparse.Namespace, cfg: Config, plot_dir: Path | None) -> int:
     return 0
 
 
+def _is_stat(value: object) -> bool:
+    return isinstance(value, dict) and {"p50", "p99", "max", "n"} <= set(value)
+
+
+def _print_section(name: str, value: object) -> None:
+    """A bench section as text: its ``{p50, p99, max, n}`` timings as table rows, the rest on
+    one line (``--json`` has everything)."""
+    if not isinstance(value, dict) or not any(_is_stat(v) for v in value.values()):
+        print(f"{name}: {json.dumps(value)}")
+        return
+    scalars = {k: v for k, v in value.items() if not _is_stat(v)}
+    print(f"{name}: " + ", ".join(f"{k} {v}" for k, v in scalars.items()))
+    print(f"  {'':<22} {'p50':>9} {'p99':>9} {'max':>9} {'n':>6}")
+    for key, stat in value.items():
+        if _is_stat(stat) and stat["n"]:
+            cells = " ".join(f"{stat[c]:>9.3f}" for c in ("p50", "p99", "max"))
+            print(f"  {key:<22} {cells} {stat['n']:>6}")
+
+
 def _bench(args: argparse.Namespace, hooks: Hooks) -> int:
     from controller.bench import bench_ocp, bench_step
 
@@ -249,7 +268,7 @@ def _bench(args: argparse.Namespace, hooks: Hooks) -> int:
     )
     for key, value in out.items():
         if key not in ("ocp", "step_us"):
-            print(f"{key}: {json.dumps(value)}")
+            _print_section(key, value)
     return 0
 
 

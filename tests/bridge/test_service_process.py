@@ -307,3 +307,9 @@ def test_the_service_bench_reports_latency_and_jitter() -> None:
     assert 1 <= r["latency_ms"]["n"] <= r["triggers"]
     assert r["latency_ms"]["p50"] >= r["step_ms"]["p50"] > 0.0
     assert 0.0 <= r["frame_age_ms"]["p50"] <= 1000.0 / 10.0 + 50.0  # within a camera period
+    # Each trigger's frame was observed ahead or at the trigger, and each one observed ahead
+    # was timed (frames replaced by newer ones before their trigger too).
+    assert r["look_ahead"] is True
+    split = r["latency_ahead_ms"]["n"] + r["latency_inline_ms"]["n"]
+    assert split == r["latency_ms"]["n"]
+    assert r["observe_ahead_ms"]["n"] >= r["latency_ahead_ms"]["n"]
