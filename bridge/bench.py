@@ -24,7 +24,6 @@ plant that follows the published commands) in a separate process, as a camera dr
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,16 +37,10 @@ import numpy as np
 
 from bridge.notify import Notifier
 from bridge.service import Service, ServiceOptions, serve
+from bridge.transport import free_port
 from controller.config import load_config
 
 __all__ = ["bench_service", "sleep_jitter_ns"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _ms(values_ns: list[int]) -> dict[str, float | int | None]:
@@ -116,7 +109,7 @@ def bench_service(
         RuntimeError: when the camera process fails.
     """
     cfg = load_config(scenario)
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     baseline = sleep_jitter_ns(dt, baseline_s) if baseline_s > 0 else []
     with tempfile.TemporaryDirectory(prefix="auv-servo-bench-") as tmp:
         cfg = replace(

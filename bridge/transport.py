@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import queue
+import socket
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -44,6 +45,7 @@ __all__ = [
     "RawFrame",
     "ServiceEndpoints",
     "VehicleKeys",
+    "free_port",
     "open_session",
     "vehicle_of",
     "zenoh_config",
@@ -191,6 +193,16 @@ def open_session(
         }
         where = f" ({Path(cfg.source).name})" if cfg.source else ""
         raise LinkError(f"cannot open the Zenoh session{where} with {eps}: {err}") from err
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 that is free now (TCP by default, ``socket.SOCK_DGRAM`` for UDP),
+    for loopback endpoints: the service bench and the tests. Another process may take it
+    before it is bound again, as with any such probe."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)

@@ -23,17 +23,11 @@ from pymavlink.generator.mavcrc import x25crc
 
 from bridge.errors import AckError, LinkError
 from bridge.mavlink.adapter import MavlinkAdapter
+from bridge.transport import free_port
 from controller.config import MavlinkConfig
 from controller.records import Command, State
 
 SUB_HEARTBEAT = (mav2.MAV_TYPE_SUBMARINE, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 19, 3)
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class VehiclePeer:
@@ -122,7 +116,7 @@ class VehiclePeer:
 
 @pytest.fixture
 def port() -> int:
-    return free_port()
+    return free_port(socket.SOCK_DGRAM)
 
 
 @pytest.fixture
@@ -550,7 +544,7 @@ def test_ack_from_a_wrong_system_is_not_taken(
     make_adapter: Callable[..., MavlinkAdapter], make_peer: Callable[..., VehiclePeer]
 ) -> None:
     # The adapter listens; the right vehicle never answers, system 2 accepts everything.
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     adapter = make_adapter(url=f"udpin:127.0.0.1:{port}", ack_timeout_s=0.2)
     adapter.start()
     right = make_peer(f"udpout:127.0.0.1:{port}", sysid=1, ack_result=None)

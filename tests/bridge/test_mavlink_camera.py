@@ -20,7 +20,7 @@ from bridge.mavlink.camera import VehicleCamera
 from bridge.mavlink.cli import register
 from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
 from bridge.schema import decode_compressed_image
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import Config, parse_config
 from controller.records import Command, State
 from controller.vision.loop import frame_seed
@@ -28,13 +28,6 @@ from controller.vision.sensor import VisionSensor
 
 RATE_HZ = 20.0
 POSE = State(-0.8, 0.05, 0.02, 0.1)
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 @pytest.fixture

@@ -19,19 +19,13 @@ from bridge.errors import AckError, LinkError, SigningError
 from bridge.mavlink.adapter import MavlinkAdapter
 from bridge.mavlink.signing import load_signing_key
 from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
+from bridge.transport import free_port
 from controller.config import Config, MavlinkConfig, load_config
 from controller.records import Command
 
 KEY = hashlib.sha256(b"auv-servo test key").digest()
 OTHER_KEY = hashlib.sha256(b"some other key").digest()
 SUB_HEARTBEAT = (mav2.MAV_TYPE_SUBMARINE, mav2.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 19, 3)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def key_file(tmp_path: Path, data: bytes, mode: int = 0o600, name: str = "key") -> Path:
@@ -156,7 +150,7 @@ def cleanup() -> Iterator[list[Any]]:
 
 
 def test_signed_link_works_both_ways(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     peer = Peer(f"udpin:127.0.0.1:{port}", KEY)
     cleanup.append(peer)
     adapter = MavlinkAdapter(
@@ -181,7 +175,7 @@ def test_signed_link_works_both_ways(tmp_path: Path, cleanup: list[Any]) -> None
 
 
 def test_unsigned_peer_is_refused_and_counted(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     peer = Peer(f"udpin:127.0.0.1:{port}", None)
     cleanup.append(peer)
     adapter = MavlinkAdapter(
@@ -199,7 +193,7 @@ def test_unsigned_peer_is_refused_and_counted(tmp_path: Path, cleanup: list[Any]
 
 
 def test_peer_with_another_key_is_refused_and_counted(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     peer = Peer(f"udpin:127.0.0.1:{port}", OTHER_KEY)
     cleanup.append(peer)
     adapter = MavlinkAdapter(
@@ -244,7 +238,7 @@ def test_replayed_signed_packet_is_refused(tmp_path: Path, cleanup: list[Any]) -
 
 
 def test_signed_vehicle_sim_refuses_an_unsigned_adapter(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     cfg = MavlinkConfig(url=f"udpin:127.0.0.1:{port}", sim_url=f"udpout:127.0.0.1:{port}")
     server = VehicleSimServer(VehicleSim(Config(mavlink=cfg)), cfg, signing_key=KEY)
     cleanup.append(server)
@@ -264,7 +258,7 @@ def test_signed_vehicle_sim_refuses_an_unsigned_adapter(tmp_path: Path, cleanup:
 
 
 def test_signed_vehicle_sim_obeys_a_signed_adapter(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     cfg = MavlinkConfig(url=f"udpin:127.0.0.1:{port}", sim_url=f"udpout:127.0.0.1:{port}")
     server = VehicleSimServer(VehicleSim(Config(mavlink=cfg)), cfg, signing_key=KEY)
     cleanup.append(server)

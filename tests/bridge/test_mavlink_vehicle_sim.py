@@ -23,18 +23,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav2
 from bridge.mavlink.adapter import MavlinkAdapter, manual_sticks
 from bridge.mavlink.cli import register
 from bridge.mavlink.vehicle_sim import VehicleSim, VehicleSimServer
+from bridge.transport import free_port
 from controller.config import Config, DisturbanceConfig, MavlinkConfig, PoseConfig
 from controller.records import Command
 
 REPO = Path(__file__).resolve().parents[2]
 GUIDED, MANUAL = 4, 19
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def calm(pose: tuple[float, ...] = (-1.0, 0.0, 0.0, 0.0), **mavlink: Any) -> Config:
@@ -198,7 +192,7 @@ def cleanup() -> Iterator[list[Any]]:
 
 
 def test_vehicle_side_of_the_protocol(cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     gcs = Gcs(f"udpin:127.0.0.1:{port}")
     cleanup.append(gcs)
     config = calm(sim_url=f"udpout:127.0.0.1:{port}")
@@ -280,7 +274,7 @@ def test_vehicle_side_of_the_protocol(cleanup: list[Any]) -> None:
 
 
 def test_adapter_sees_the_vehicle_settle_at_gain_times_command(cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     config = calm(url=f"udpin:127.0.0.1:{port}", sim_url=f"udpout:127.0.0.1:{port}", sim_tau_s=0.2)
     server = VehicleSimServer(VehicleSim(config), config.mavlink)
     cleanup.append(server)
@@ -323,7 +317,7 @@ time.sleep(60)
 
 
 def test_killed_adapter_vehicle_zeroes_after_3_s(cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     config = calm(sim_url=f"udpout:127.0.0.1:{port}", sim_tau_s=0.3)
     server = VehicleSimServer(VehicleSim(config), config.mavlink)
     cleanup.append(server)
@@ -405,7 +399,7 @@ CLI = (
 
 
 def test_cli_runs_until_sigterm(tmp_path: Path, cleanup: list[Any]) -> None:
-    port = free_port()
+    port = free_port(socket.SOCK_DGRAM)
     toml = tmp_path / "sim.toml"
     toml.write_text("[mavlink]\ntarget_system = 3\n[start]\npose = [-1.0, 0.2, 0.1, 0.3]\n")
     gcs = Gcs(f"udpin:127.0.0.1:{port}")

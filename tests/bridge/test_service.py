@@ -35,7 +35,7 @@ from bridge.schema import (
     validate_decision_payload,
 )
 from bridge.service import Service, ServiceOptions, run_realtime
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import Config, config_digest, load_config, parse_config
 from controller.records import (
     DECISION_FIELDS_COMPARED,
@@ -51,13 +51,6 @@ from controller.vision.sensor import VisionSensor
 
 START_POSE = State(-1.2, 0.45, 0.1, -0.401)  # paper-short's [start]
 GOAL = State(-0.6, 0.0, 0.0, 0.0)  # paper-short's [goal]
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:

@@ -27,7 +27,7 @@ from bridge.bench import bench_service
 from bridge.framepub import wait_for_service
 from bridge.recorder import read_flight
 from bridge.schema import decision_from_payload, validate_decision_payload
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import load_config, parse_config
 from controller.records import DECISION_FIELDS_COMPARED, decision_to_dict
 from controller.sim import simulate
@@ -35,13 +35,6 @@ from controller.vision.loop import vision_factory
 
 REPO = Path(__file__).resolve().parents[2]
 PAPER_SHORT = REPO / "data" / "scenarios" / "paper-short.toml"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def write_config(tmp_path: Path, ep: str, extra: str = "") -> Path:

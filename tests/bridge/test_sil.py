@@ -34,7 +34,7 @@ import pytest
 import zenoh
 
 from bridge.framepub import wait_for_service
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import parse_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -64,13 +64,6 @@ START = (-0.72, 0.0, 0.09, 0.1)  # 0.15 m (chi, z) and 0.1 rad off the goal
 HOLD_TOL_M = 0.04
 POS_TOL_M = 0.06
 YAW_TOL_RAD = 0.05
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def write_config(tmp_path: Path, zenoh_ep: str, mavlink_port: int) -> Path:

@@ -7,7 +7,6 @@ import io
 import json
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -21,7 +20,7 @@ import zenoh
 
 from bridge.schema import ServiceState, decision_payload, encode_json
 from bridge.telemetry import TABLE_HEADER, format_decision, register
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import parse_config
 from controller.records import Command, Decision, State
 
@@ -36,13 +35,6 @@ register(parser.add_subparsers(dest="command", required=True))
 args = parser.parse_args(sys.argv[1:])
 sys.exit(args.func(args))
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def payload(vehicle: str, k: int, *, triggered: bool = True) -> dict[str, Any]:

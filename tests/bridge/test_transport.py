@@ -13,16 +13,16 @@ import pytest
 import zenoh
 
 from bridge.errors import LinkError
-from bridge.transport import ServiceEndpoints, VehicleKeys, open_session, vehicle_of, zenoh_config
+from bridge.transport import (
+    ServiceEndpoints,
+    VehicleKeys,
+    free_port,
+    open_session,
+    vehicle_of,
+    zenoh_config,
+)
 from controller.config import Config, load_config, parse_config
 from controller.errors import ConfigError
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import socket
 import subprocess
 import time
 from collections.abc import Callable, Generator, Iterator
@@ -20,7 +19,7 @@ import pytest
 import zenoh
 
 from bridge.errors import LinkError
-from bridge.transport import VehicleKeys, open_session
+from bridge.transport import VehicleKeys, free_port, open_session
 from controller.config import Config, load_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -72,13 +71,6 @@ def certs(tmp_path_factory: pytest.TempPathFactory) -> Path:
         _issue(folder, who, who, "ca", f"DNS:{who}")
     _issue(folder, "impostor", "operator", "rogue", "DNS:operator")
     return folder
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def wait_for(cond: Callable[[], bool], timeout: float = 5.0) -> bool:
