@@ -312,7 +312,7 @@ class VisionConfig:
     ``max_reprojection_px`` or it lies more than ``max_jump_m`` from the prior.
     ``threshold_windows_px`` are the window sizes of the detector's adaptive thresholding
     (odd, evenly spaced: OpenCV's ``adaptiveThreshWinSizeMin/Max/Step``, default OpenCV's
-    ``[3, 13, 23]``); each window is one pass over the image. ``[3, 13]`` halves the detection
+    ``[3, 13, 23]``); each window is one pass over the image. ``[3, 13]`` cuts the detection
     time and loses markers only in very murky water (see
     :data:`controller.vision.detector.DEFAULT_THRESHOLD_WINDOWS_PX`; ``auv-servo detect
     --threshold-windows`` tries windows on an image).

@@ -74,10 +74,11 @@ _QP_MAX_ITER = 60
 """Caps on the fast solver's work (neither sqpmethod nor qrqp has a time limit). Over ten paper
 runs (seeds 1-5, classic and self, 1,561 solves) a warm-started solve took 2 SQP iterations at
 the median and 4 at p99, but with CasADi's defaults (100 and 1000) one state ran to
-100 SQP iterations of 1,000 QP iterations each: 3.4 s before the IPOPT fallback, a stall of 23
-samples. With these caps that state gives up after 43 ms (QP iterations take 35-45 us), so
-that with the fallback (capped at dt / 2) a solve stays inside its 0.15 s sample; the same runs
-then fall back 4 times instead of 3."""
+100 SQP iterations of 1,000 QP iterations each: 3 to 4.6 s before the IPOPT fallback over
+several runs, a stall of 20 to 30 samples (``docs/results/measure/solver_iterations.py
+--casadi-defaults``). With these caps that state gives up after 43 ms (QP iterations take
+35-45 us), so that with the fallback (capped at dt / 2) a solve stays inside its 0.15 s sample;
+the same runs then fall back 4 times instead of 3."""
 
 
 def _sqp_options(jit: bool) -> dict[str, Any]:

@@ -78,7 +78,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help=(
             "adaptive-threshold window sizes, odd and evenly spaced, one pass over the image "
             "each (default %(default)s, OpenCV's, as [vision] threshold_windows_px; 3 13 is "
-            "twice as fast: try it on your footage)"
+            "40-50%% faster: try it on your footage)"
         ),
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")

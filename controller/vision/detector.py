@@ -41,11 +41,11 @@ BORDER_MARGIN_PX = 1.0
 
 DEFAULT_THRESHOLD_WINDOWS_PX = (3, 13, 23)
 """The adaptive-threshold windows, OpenCV's default (and ``[vision] threshold_windows_px``'s).
-``(3, 13)`` halves the detection time (two passes, which OpenCV runs in parallel, instead of
-three) and gave the same corner errors (median, p95, max) on 150 rendered frames from 0.35 to
-2 m up to turbidity 2, but at turbidity 3 lost one marker that the default found; in murky
-water a lost marker is a failsafe, so the default stays, and clear-water teams may choose the
-faster windows."""
+``(3, 13)`` cuts the detection time by 40-50% (two passes, which OpenCV runs in parallel,
+instead of three) and gave the same corner errors (median, p95, max) on 150 rendered frames from
+0.35 to 2 m up to turbidity 2, but at turbidity 3 lost one marker that the default found
+(``docs/results/measure/threshold_windows.py``); in murky water a lost marker is a failsafe, so
+the default stays, and clear-water teams may choose the faster windows."""
 
 
 def _inside(corners: object, lo: float, hi_x: float, hi_y: float) -> bool:

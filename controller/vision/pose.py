@@ -364,7 +364,8 @@ class PoseEstimator:
         ``None`` when a point falls behind the camera at the start.
 
         Written on Python floats: with 4 to a few dozen points, numpy's per-call overhead was
-        most of the time (0.22 ms a refinement against 0.04 ms so, on the sample bags).
+        most of the time (0.22 ms a refinement against 0.04 ms so, both timed on the corners of
+        data/bags/paper-short-seed1.mcap before the numpy version was removed).
         """
         uv = np.asarray(norm, dtype=np.float64).reshape(-1, 2).tolist()
         rows = [

@@ -84,7 +84,7 @@ def test_infeasible_start_reports_failure_not_exception() -> None:
 
 def test_a_warm_start_that_stalled_the_fast_solver_now_gives_up_within_its_caps() -> None:
     # The fast solver has no time limit, only iteration caps; with CasADi's defaults this
-    # warm start cost 100 SQP iterations of up to 1,000 QP iterations each (3.4 s) before the
+    # warm start cost 100 SQP iterations of up to 1,000 QP iterations each (3 to 4.6 s) before the
     # fallback. The caps stop it after 15 SQP iterations, and IPOPT still finds the optimum.
     data = json.loads((Path(__file__).parents[1] / "data/ocp/warm-start-stall.json").read_text())
     ocp = Ocp(load_config(data["scenario"]))
